@@ -1,0 +1,287 @@
+//! The experiment driver: the paper's schedule around one operator and one evaluator.
+//!
+//! Loop 0 is the initial population, evaluated in batches of `batch_size`. Every later
+//! loop first lets the operator refit (manifold methods learn here), then runs
+//! `iterations_per_loop` iterations of `batch_size` children. The budget may end a loop
+//! early and truncates the last batch. Each iteration's results are applied to the archive
+//! in candidate order once the whole batch is back, so the outcome is a pure function of
+//! the spec, whichever evaluator ran the rollouts and in whatever order they finished.
+
+use poms_envs::EnvSpec;
+
+use crate::archive::{GridArchive, Insertion};
+use crate::config::{ExperimentSpec, SpecError};
+use crate::evaluator::{Evaluator, EvaluatorError};
+use crate::operators::{self, Candidate, Operator, Origin, RefitReport};
+use crate::rng::{self, ChaCha8Rng, Stream};
+
+/// What one iteration did (a row of `coverage.csv`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterationRecord {
+    /// Evaluations done so far, this iteration's included.
+    pub evaluations: u64,
+    /// Loop index (0 = initial population).
+    pub loop_index: u64,
+    /// Iteration index over the whole run, from 0.
+    pub iteration: u64,
+    /// Filled cells after the iteration.
+    pub filled: usize,
+    /// Filled cells / total cells.
+    pub coverage: f64,
+    /// Children that filled an empty cell.
+    pub new_cells: usize,
+    /// Children that replaced an incumbent.
+    pub replaced: usize,
+    /// Children whose evaluation diverged or had invalid input.
+    pub failed: usize,
+    /// Share of this iteration's children mutated in parameter space (rather than in a
+    /// latent space); `None` when no child was mutated.
+    pub parameter_space_share: Option<f64>,
+    /// The refit that opened this iteration's loop, on its first iteration only.
+    pub refit: Option<RefitReport>,
+}
+
+/// Receives progress as the driver goes.
+pub trait Observer {
+    /// Called after every iteration has been applied to the archive.
+    fn iteration(
+        &mut self,
+        record: &IterationRecord,
+        candidates: &[Candidate],
+        outcomes: &[Insertion],
+        archive: &GridArchive,
+    ) -> Result<(), ObserverError>;
+}
+
+/// An observer's failure (a full disk, say); it stops the run.
+pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Why a run stopped before its budget.
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    /// The spec failed validation; nothing ran.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// The evaluator failed a batch.
+    #[error("evaluation failed: {0}")]
+    Evaluator(#[from] EvaluatorError),
+    /// An observer failed (e.g. writing results).
+    #[error("recording progress failed: {0}")]
+    Observer(ObserverError),
+}
+
+/// One experiment in progress.
+pub struct Experiment {
+    spec: ExperimentSpec,
+    env: EnvSpec,
+    archive: GridArchive,
+    operator: Box<dyn Operator>,
+    operator_rng: ChaCha8Rng,
+    archive_rng: ChaCha8Rng,
+    manifold_rng: ChaCha8Rng,
+    evaluations: u64,
+    loop_index: u64,
+    iteration: u64,
+    iterations_in_loop: u64,
+}
+
+impl std::fmt::Debug for Experiment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Experiment")
+            .field("spec", &self.spec)
+            .field("evaluations", &self.evaluations)
+            .field("filled", &self.archive.filled_count())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Experiment {
+    /// Validates `spec` and sets up an empty archive and the operator.
+    pub fn new(spec: ExperimentSpec) -> Result<Self, SpecError> {
+        spec.validate()?;
+        let env = spec.env.spec();
+        Ok(Self {
+            archive: GridArchive::new(env.grid),
+            operator: operators::build(&spec),
+            operator_rng: rng::stream(spec.seed, Stream::Operator),
+            archive_rng: rng::stream(spec.seed, Stream::Archive),
+            manifold_rng: rng::stream(spec.seed, Stream::Manifold),
+            env,
+            spec,
+            evaluations: 0,
+            loop_index: 0,
+            iteration: 0,
+            iterations_in_loop: 0,
+        })
+    }
+
+    /// The spec this experiment runs.
+    pub fn spec(&self) -> &ExperimentSpec {
+        &self.spec
+    }
+
+    /// The environment's published spec.
+    pub fn env(&self) -> &EnvSpec {
+        &self.env
+    }
+
+    /// The archive as it stands.
+    pub fn archive(&self) -> &GridArchive {
+        &self.archive
+    }
+
+    /// Evaluations done.
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations
+    }
+
+    /// Whether the budget is spent.
+    pub fn is_done(&self) -> bool {
+        self.evaluations >= self.spec.evals
+    }
+
+    /// Runs one iteration; `None` once the budget is spent.
+    pub fn step(
+        &mut self,
+        evaluator: &mut dyn Evaluator,
+    ) -> Result<Option<(IterationRecord, Vec<Candidate>, Vec<Insertion>)>, DriverError> {
+        if self.is_done() {
+            return Ok(None);
+        }
+        let remaining = self.spec.evals - self.evaluations;
+        let initial_left = self.spec.initial_population.saturating_sub(self.evaluations);
+        let mut refit = None;
+        let candidates = if initial_left > 0 {
+            let count = self.spec.batch_size.min(initial_left).min(remaining) as usize;
+            self.operator
+                .initial_population(self.env.policy_shape(), count, &mut self.operator_rng)
+        } else {
+            if self.loop_index == 0 || self.iterations_in_loop == self.spec.iterations_per_loop {
+                self.loop_index += 1;
+                self.iterations_in_loop = 0;
+                refit = self.operator.refit(&self.archive, &mut self.manifold_rng);
+            }
+            self.iterations_in_loop += 1;
+            let count = self.spec.batch_size.min(remaining) as usize;
+            self.operator
+                .ask(&self.archive, count, &mut self.operator_rng)
+        };
+
+        let batch: Vec<Vec<f32>> = candidates.iter().map(|c| c.params.clone()).collect();
+        let evaluations = evaluator.evaluate(&self.env, self.spec.task_seed, &batch)?;
+        if evaluations.len() != candidates.len() {
+            return Err(EvaluatorError::WrongResultCount {
+                expected: candidates.len(),
+                got: evaluations.len(),
+            }
+            .into());
+        }
+        let outcomes: Vec<Insertion> = candidates
+            .iter()
+            .zip(&evaluations)
+            .map(|(c, e)| self.archive.offer(&c.params, e, &mut self.archive_rng))
+            .collect();
+        self.operator.tell(&candidates, &outcomes);
+        self.evaluations += candidates.len() as u64;
+
+        let record = IterationRecord {
+            evaluations: self.evaluations,
+            loop_index: self.loop_index,
+            iteration: self.iteration,
+            filled: self.archive.filled_count(),
+            coverage: self.archive.coverage(),
+            new_cells: count(&outcomes, |o| matches!(o, Insertion::NewCell { .. })),
+            replaced: count(&outcomes, |o| matches!(o, Insertion::Replaced { .. })),
+            failed: count(&outcomes, |o| matches!(o, Insertion::Failed)),
+            parameter_space_share: parameter_space_share(&candidates),
+            refit,
+        };
+        self.iteration += 1;
+        Ok(Some((record, candidates, outcomes)))
+    }
+
+    /// Runs to the end of the budget, reporting every iteration to `observer`.
+    pub fn run(
+        &mut self,
+        evaluator: &mut dyn Evaluator,
+        observer: &mut dyn Observer,
+    ) -> Result<(), DriverError> {
+        while let Some((record, candidates, outcomes)) = self.step(evaluator)? {
+            observer
+                .iteration(&record, &candidates, &outcomes, &self.archive)
+                .map_err(DriverError::Observer)?;
+        }
+        Ok(())
+    }
+}
+
+fn count(outcomes: &[Insertion], predicate: impl Fn(&Insertion) -> bool) -> usize {
+    outcomes.iter().filter(|o| predicate(o)).count()
+}
+
+fn parameter_space_share(candidates: &[Candidate]) -> Option<f64> {
+    let parameter = count_origin(candidates, Origin::ParameterSpace);
+    let latent = count_origin(candidates, Origin::LatentSpace);
+    let mutated = parameter + latent;
+    (mutated > 0).then(|| parameter as f64 / mutated as f64)
+}
+
+fn count_origin(candidates: &[Candidate], origin: Origin) -> usize {
+    candidates.iter().filter(|c| c.origin == origin).count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Algo;
+    use crate::evaluator::LocalPool;
+    use poms_envs::EnvKind;
+
+    struct Collect(Vec<IterationRecord>);
+
+    impl Observer for Collect {
+        fn iteration(
+            &mut self,
+            record: &IterationRecord,
+            _: &[Candidate],
+            _: &[Insertion],
+            _: &GridArchive,
+        ) -> Result<(), ObserverError> {
+            self.0.push(record.clone());
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn schedule_follows_the_budget_and_loops() {
+        let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::MapeIso, 95, 3);
+        spec.initial_population = 25;
+        spec.batch_size = 10;
+        spec.iterations_per_loop = 3;
+        let mut experiment = Experiment::new(spec).expect("valid");
+        let mut records = Collect(Vec::new());
+        experiment
+            .run(&mut LocalPool::new(2), &mut records)
+            .expect("runs");
+        let rows: Vec<(u64, u64)> = records.0.iter().map(|r| (r.evaluations, r.loop_index)).collect();
+        assert_eq!(
+            rows,
+            vec![
+                (10, 0),
+                (20, 0),
+                (25, 0),
+                (35, 1),
+                (45, 1),
+                (55, 1),
+                (65, 2),
+                (75, 2),
+                (85, 2),
+                (95, 3),
+            ]
+        );
+        assert_eq!(experiment.evaluations(), 95);
+        assert!(records.0.iter().all(|r| r.filled >= 1));
+        assert_eq!(records.0[3].parameter_space_share, Some(1.0));
+        assert_eq!(records.0[0].parameter_space_share, None);
+    }
+}

@@ -1,0 +1,20 @@
+//! `poms-master`: the side of PoMS that owns experiments.
+//!
+//! - [`archive`]: the MAP-Elites grid (one elite per cell, coin-flip replacement).
+//! - [`operators`]: the search operators behind one [`operators::Operator`] trait
+//!   (ask children of the archive, be told outcomes, refit between loops).
+//! - [`evaluator`]: the one seam to the physics; the in-process pool here, the gRPC pool
+//!   later, and nothing above it knows which one runs.
+//! - [`driver`]: the paper's schedule (initial population, loops of iterations, refits),
+//!   applying results to the archive in candidate order so runs are a pure function of
+//!   their spec and seed.
+//! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
+//! - [`output`]: `coverage.csv` and the archive export.
+
+pub mod archive;
+pub mod config;
+pub mod driver;
+pub mod evaluator;
+pub mod operators;
+pub mod output;
+pub mod rng;

@@ -1,0 +1,22 @@
+//! Compiles `poms/v1/*.proto` with a vendored `protoc`, so no system install is needed,
+//! and writes the FileDescriptorSet that MCAP logs register as their schema.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protos = ["poms/v1/evaluation.proto"];
+    for proto in protos {
+        println!("cargo:rerun-if-changed={proto}");
+    }
+    let protoc = match std::env::var_os("PROTOC") {
+        Some(path) => PathBuf::from(path),
+        None => protoc_bin_vendored::protoc_bin_path()?,
+    };
+    let out_dir = PathBuf::from(std::env::var("OUT_DIR")?);
+    let mut prost_config = prost_build::Config::new();
+    prost_config.protoc_executable(protoc);
+    tonic_prost_build::configure()
+        .file_descriptor_set_path(out_dir.join("poms_v1_descriptor.bin"))
+        .compile_with_config(prost_config, &protos, &["."])?;
+    Ok(())
+}
