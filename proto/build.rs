@@ -4,7 +4,11 @@
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let protos = ["poms/v1/evaluation.proto"];
+    let protos = [
+        "poms/v1/evaluation.proto",
+        "poms/v1/worker.proto",
+        "poms/v1/experiments.proto",
+    ];
     for proto in protos {
         println!("cargo:rerun-if-changed={proto}");
     }

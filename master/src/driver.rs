@@ -41,6 +41,17 @@ pub struct IterationRecord {
     pub refit: Option<RefitReport>,
 }
 
+/// One finished iteration: its record, the children and what became of each.
+#[derive(Debug, Clone)]
+pub struct Iteration {
+    /// The `coverage.csv` row.
+    pub record: IterationRecord,
+    /// The children evaluated, in order.
+    pub candidates: Vec<Candidate>,
+    /// What the archive did with each child, in the same order.
+    pub outcomes: Vec<Insertion>,
+}
+
 /// Receives progress as the driver goes.
 pub trait Observer {
     /// Called after every iteration has been applied to the archive.
@@ -144,12 +155,15 @@ impl Experiment {
     pub fn step(
         &mut self,
         evaluator: &mut dyn Evaluator,
-    ) -> Result<Option<(IterationRecord, Vec<Candidate>, Vec<Insertion>)>, DriverError> {
+    ) -> Result<Option<Iteration>, DriverError> {
         if self.is_done() {
             return Ok(None);
         }
         let remaining = self.spec.evals - self.evaluations;
-        let initial_left = self.spec.initial_population.saturating_sub(self.evaluations);
+        let initial_left = self
+            .spec
+            .initial_population
+            .saturating_sub(self.evaluations);
         let mut refit = None;
         let candidates = if initial_left > 0 {
             let count = self.spec.batch_size.min(initial_left).min(remaining) as usize;
@@ -197,7 +211,11 @@ impl Experiment {
             refit,
         };
         self.iteration += 1;
-        Ok(Some((record, candidates, outcomes)))
+        Ok(Some(Iteration {
+            record,
+            candidates,
+            outcomes,
+        }))
     }
 
     /// Runs to the end of the budget, reporting every iteration to `observer`.
@@ -206,9 +224,14 @@ impl Experiment {
         evaluator: &mut dyn Evaluator,
         observer: &mut dyn Observer,
     ) -> Result<(), DriverError> {
-        while let Some((record, candidates, outcomes)) = self.step(evaluator)? {
+        while let Some(step) = self.step(evaluator)? {
             observer
-                .iteration(&record, &candidates, &outcomes, &self.archive)
+                .iteration(
+                    &step.record,
+                    &step.candidates,
+                    &step.outcomes,
+                    &self.archive,
+                )
                 .map_err(DriverError::Observer)?;
         }
         Ok(())
@@ -263,7 +286,11 @@ mod tests {
         experiment
             .run(&mut LocalPool::new(2), &mut records)
             .expect("runs");
-        let rows: Vec<(u64, u64)> = records.0.iter().map(|r| (r.evaluations, r.loop_index)).collect();
+        let rows: Vec<(u64, u64)> = records
+            .0
+            .iter()
+            .map(|r| (r.evaluations, r.loop_index))
+            .collect();
         assert_eq!(
             rows,
             vec![

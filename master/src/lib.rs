@@ -17,4 +17,6 @@ pub mod driver;
 pub mod evaluator;
 pub mod operators;
 pub mod output;
+pub mod results;
 pub mod rng;
+pub mod service;

@@ -1,12 +1,19 @@
-//! Helpers for the end-to-end tests in `tests/tests/`: locating the real `poms-master` and
-//! `poms-worker` binaries and running them with bounded waits.
+//! Helpers for the end-to-end tests in `tests/tests/`: the real `poms-master` and
+//! `poms-worker` binaries started as processes on 127.0.0.1, readiness read from their
+//! stdout (never a sleep), every wait bounded.
 //!
 //! The binaries are built by `cargo test --workspace` (the master and worker packages
 //! have integration tests of their own, which makes cargo build their executables) into
 //! the same profile folder as this test executable.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, ChildStdout, Command, Output, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+
+/// The longest any single wait in these tests may take.
+pub const WAIT: Duration = Duration::from_secs(120);
 
 /// Path of the workspace binary `name` next to the running test executable.
 pub fn binary(name: &str) -> PathBuf {
@@ -38,14 +45,256 @@ pub fn temp_dir(test: &str) -> PathBuf {
 /// Runs `poms-master` with `args` to completion and returns its output, panicking with
 /// its stderr if it fails.
 pub fn master(args: &[&str]) -> Output {
-    let output = Command::new(binary("poms-master"))
-        .args(args)
-        .output()
-        .expect("poms-master starts");
+    let output = master_output(args);
     assert!(
         output.status.success(),
         "poms-master {args:?} failed:\n{}",
         String::from_utf8_lossy(&output.stderr)
     );
     output
+}
+
+/// Runs `poms-master` with `args` to completion, success or not.
+pub fn master_output(args: &[&str]) -> Output {
+    Command::new(binary("poms-master"))
+        .args(args)
+        .output()
+        .expect("poms-master starts")
+}
+
+/// A child process whose stdout lines arrive on a channel; killed when dropped.
+#[derive(Debug)]
+pub struct Process {
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Process {
+    /// Starts `binary` with `args`, stdout piped and stderr to `log` (if given).
+    pub fn start(binary_name: &str, args: &[&str], log: Option<&Path>) -> Self {
+        let stderr = match log {
+            Some(path) => Stdio::from(std::fs::File::create(path).expect("log file")),
+            None => Stdio::null(),
+        };
+        let mut child = Command::new(binary(binary_name))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(stderr)
+            .spawn()
+            .expect("process starts");
+        let stdout: ChildStdout = child.stdout.take().expect("piped stdout");
+        let (tx, lines) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits (at most [`WAIT`]) for a stdout line containing `needle` and returns it.
+    pub fn wait_for_line(&mut self, needle: &str) -> String {
+        let deadline = Instant::now() + WAIT;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if line.contains(needle) {
+                        return line;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    panic!(
+                        "no line with `{needle}` within {WAIT:?}; saw {:?}",
+                        self.seen
+                    )
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    panic!(
+                        "process exited before printing `{needle}`; saw {:?}",
+                        self.seen
+                    )
+                }
+            }
+        }
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGKILL, no clean-up.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// SIGTERM, then waits (bounded) for the exit and returns every stdout line printed.
+    pub fn terminate(mut self) -> (bool, Vec<String>) {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(status.success(), "kill -TERM failed");
+        self.wait_exit()
+    }
+
+    /// Waits (bounded) for the process to exit by itself; returns success and all lines.
+    pub fn wait_exit(&mut self) -> (bool, Vec<String>) {
+        let deadline = Instant::now() + WAIT;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                let rest: Vec<String> = self.lines.try_iter().collect();
+                let mut lines = std::mem::take(&mut self.seen);
+                lines.extend(rest);
+                // Drain what the reader thread still holds.
+                while let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                    lines.push(line);
+                }
+                return (status.success(), lines);
+            }
+            assert!(
+                Instant::now() < deadline,
+                "process did not exit within {WAIT:?}"
+            );
+            // Bounded poll of the exit status; not a readiness wait.
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A `poms-master serve` on 127.0.0.1 with a free port.
+#[derive(Debug)]
+pub struct Server {
+    /// The process.
+    pub process: Process,
+    /// `http://127.0.0.1:PORT`.
+    pub url: String,
+    /// Its results root.
+    pub results: PathBuf,
+}
+
+impl Server {
+    /// Starts `serve --listen LISTEN --results DIR/results EXTRA...` and waits until it
+    /// prints its address.
+    pub fn start(dir: &Path, listen: &str, extra: &[&str]) -> Self {
+        let results = dir.join("results");
+        let results_arg = results.to_string_lossy().into_owned();
+        let mut args = vec!["serve", "--listen", listen, "--results", &results_arg];
+        args.extend_from_slice(extra);
+        let mut process = Process::start("poms-master", &args, Some(&dir.join("master.log")));
+        let line = process.wait_for_line("listening on");
+        let address = line.rsplit(' ').next().expect("address").to_owned();
+        Self {
+            process,
+            url: format!("http://{address}"),
+            results,
+        }
+    }
+
+    /// Starts a worker for this master (`--threads 1`) and returns it (not yet waited on).
+    pub fn worker(&self, dir: &Path, name: &str, extra: &[&str]) -> Process {
+        start_worker(dir, &self.url, name, extra)
+    }
+}
+
+/// Starts `poms-worker --master URL --id NAME --threads 1 EXTRA...`.
+pub fn start_worker(dir: &Path, url: &str, name: &str, extra: &[&str]) -> Process {
+    let mut args = vec!["--master", url, "--id", name, "--threads", "1"];
+    args.extend_from_slice(extra);
+    Process::start("poms-worker", &args, Some(&dir.join(format!("{name}.log"))))
+}
+
+/// The spec flags every distributed test uses: small, with several loops.
+pub fn small_spec(evals: &str, seed: &str) -> Vec<String> {
+    [
+        "--env",
+        "striker2d",
+        "--algo",
+        "mape-iso",
+        "--evals",
+        evals,
+        "--seed",
+        seed,
+        "--initial-population",
+        "400",
+        "--batch-size",
+        "100",
+        "--iterations-per-loop",
+        "4",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect()
+}
+
+/// Asserts two results folders hold byte-identical run outputs.
+pub fn assert_same_results(a: &Path, b: &Path) {
+    for file in [
+        "coverage.csv",
+        "archive.csv",
+        "archive_params.f32",
+        "spec.toml",
+    ] {
+        let left = std::fs::read(a.join(file))
+            .unwrap_or_else(|e| panic!("{}: {e}", a.join(file).display()));
+        let right = std::fs::read(b.join(file))
+            .unwrap_or_else(|e| panic!("{}: {e}", b.join(file).display()));
+        assert!(!left.is_empty(), "{file} is empty");
+        assert!(
+            left == right,
+            "{file} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// Runs the small spec embedded into `dir/embedded` and returns that folder.
+pub fn embedded_reference(dir: &Path, evals: &str, seed: &str) -> PathBuf {
+    let out = dir.join("embedded");
+    let out_arg = out.to_string_lossy().into_owned();
+    let spec = small_spec(evals, seed);
+    let mut args: Vec<&str> = vec!["run"];
+    args.extend(spec.iter().map(String::as_str));
+    args.extend(["--out", &out_arg, "--threads", "2"]);
+    master(&args);
+    out
+}
+
+/// `submit` to `url` with the small spec; returns the experiment id.
+pub fn submit(url: &str, evals: &str, seed: &str, extra: &[&str]) -> String {
+    let spec = small_spec(evals, seed);
+    let mut args: Vec<&str> = vec!["submit", "--master", url];
+    args.extend(spec.iter().map(String::as_str));
+    args.extend_from_slice(extra);
+    let output = master(&args);
+    String::from_utf8_lossy(&output.stdout).trim().to_owned()
+}
+
+/// `watch` an experiment to its end; returns whether it ended `done` and the last line.
+pub fn watch(url: &str, id: &str, extra: &[&str]) -> (bool, String) {
+    let mut args = vec!["watch", "--master", url, id];
+    args.extend_from_slice(extra);
+    let output = master_output(&args);
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    let last = stdout.lines().last().unwrap_or_default().to_owned();
+    (output.status.success(), last)
 }

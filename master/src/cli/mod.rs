@@ -1,7 +1,10 @@
 //! Subcommands of `poms-master`.
 
+mod client;
 mod progress;
 mod run;
+mod serve;
+mod spec_args;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -28,6 +31,18 @@ enum LogFormat {
 enum Command {
     /// Run one experiment to completion in this process (in-process evaluator pool).
     Run(run::RunArgs),
+    /// Serve experiments over gRPC to clients, evaluated by `poms-worker`s that dial in.
+    Serve(serve::ServeArgs),
+    /// Submit an experiment to a running master; prints its id.
+    Submit(client::SubmitArgs),
+    /// Follow an experiment's progress until it ends.
+    Watch(client::ExperimentArgs),
+    /// Show an experiment's latest progress.
+    Status(client::ExperimentArgs),
+    /// List a master's experiments.
+    List(client::ListArgs),
+    /// Stop an experiment (its results folder keeps what was done).
+    Cancel(client::ExperimentArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -37,6 +52,12 @@ pub fn main() -> std::process::ExitCode {
     init_logging(cli.log_format);
     let result = match cli.command {
         Command::Run(args) => run::run(args),
+        Command::Serve(args) => serve::serve_command(args),
+        Command::Submit(args) => client::submit(args),
+        Command::Watch(args) => client::watch(args),
+        Command::Status(args) => client::status(args),
+        Command::List(args) => client::list(args),
+        Command::Cancel(args) => client::cancel(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -57,4 +78,23 @@ fn init_logging(format: LogFormat) {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
     }
+}
+
+/// Resolves on SIGTERM or SIGINT (Ctrl-C).
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        if let (Ok(mut term), Ok(mut int)) = (
+            signal(SignalKind::terminate()),
+            signal(SignalKind::interrupt()),
+        ) {
+            tokio::select! {
+                _ = term.recv() => {}
+                _ = int.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
 }

@@ -1,0 +1,227 @@
+//! Client subcommands: talk to a running `poms-master serve`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use poms_proto::v1;
+use poms_proto::v1::experiments_client::ExperimentsClient;
+use poms_worker::auth::BearerToken;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+
+use super::spec_args::SpecArgs;
+
+/// How to reach the master.
+#[derive(Debug, Clone, Args)]
+pub struct Connection {
+    /// The master's URL (https:// when it serves TLS).
+    #[arg(long, env = "POMS_MASTER", default_value = "http://127.0.0.1:50051")]
+    master: String,
+    /// Shared bearer token.
+    #[arg(long, env = "POMS_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// PEM CA certificate to trust for a TLS master.
+    #[arg(long, env = "POMS_TLS_CA")]
+    tls_ca: Option<PathBuf>,
+}
+
+type Client = ExperimentsClient<InterceptedService<Channel, BearerToken>>;
+
+impl Connection {
+    async fn client(&self) -> anyhow::Result<Client> {
+        let mut endpoint = Endpoint::from_shared(self.master.clone())
+            .with_context(|| format!("bad --master URL `{}`", self.master))?
+            .connect_timeout(Duration::from_secs(10));
+        if let Some(ca) = &self.tls_ca {
+            let pem = std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
+            endpoint = endpoint
+                .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
+        }
+        let channel = endpoint
+            .connect()
+            .await
+            .with_context(|| format!("cannot reach the master at {}", self.master))?;
+        let token = BearerToken::new(self.token.as_deref())?;
+        Ok(
+            ExperimentsClient::with_interceptor(channel, token)
+                .max_decoding_message_size(256 << 20),
+        )
+    }
+}
+
+/// Flags of `submit`.
+#[derive(Debug, Args)]
+pub struct SubmitArgs {
+    #[command(flatten)]
+    connection: Connection,
+    #[command(flatten)]
+    spec: SpecArgs,
+    /// Send this spec TOML file as is instead of the spec flags (the master validates it).
+    #[arg(long)]
+    spec_file: Option<PathBuf>,
+    /// Keep watching the experiment until it ends.
+    #[arg(long)]
+    watch: bool,
+}
+
+/// Flags of the subcommands that name one experiment.
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    #[command(flatten)]
+    connection: Connection,
+    /// The experiment id printed by `submit`.
+    experiment_id: String,
+}
+
+/// Flags of `list`.
+#[derive(Debug, Args)]
+pub struct ListArgs {
+    #[command(flatten)]
+    connection: Connection,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+fn status_error(status: tonic::Status) -> anyhow::Error {
+    anyhow::anyhow!("{}: {}", status.code(), status.message())
+}
+
+fn state_name(state: i32) -> &'static str {
+    match v1::ExperimentState::try_from(state) {
+        Ok(v1::ExperimentState::Running) => "running",
+        Ok(v1::ExperimentState::Done) => "done",
+        Ok(v1::ExperimentState::Failed) => "failed",
+        Ok(v1::ExperimentState::Cancelled) => "cancelled",
+        _ => "unknown",
+    }
+}
+
+fn print_progress(p: &v1::Progress) {
+    let share = p
+        .parameter_space_share
+        .map(|s| format!(" · parameter-space share {s:.2}"))
+        .unwrap_or_default();
+    let error = if p.error.is_empty() {
+        String::new()
+    } else {
+        format!(" · error: {}", p.error)
+    };
+    println!(
+        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share} · {}{error}",
+        p.experiment_id,
+        state_name(p.state),
+        p.env,
+        p.algo,
+        p.evaluations,
+        p.budget,
+        100.0 * p.coverage,
+        p.filled,
+        p.r#loop,
+        p.results_dir,
+    );
+}
+
+async fn watch_until_done(client: &mut Client, experiment_id: String) -> anyhow::Result<()> {
+    let mut stream = client
+        .watch(v1::ExperimentRef { experiment_id })
+        .await
+        .map_err(status_error)?
+        .into_inner();
+    let mut last = None;
+    while let Some(progress) = stream.message().await.map_err(status_error)? {
+        print_progress(&progress);
+        last = Some(progress);
+    }
+    match last.map(|p| p.state) {
+        Some(s) if s == v1::ExperimentState::Done as i32 => Ok(()),
+        Some(s) => bail!("experiment ended {}", state_name(s)),
+        None => bail!("the master closed the watch without any progress"),
+    }
+}
+
+pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
+    let spec_toml = match &args.spec_file {
+        Some(path) => {
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
+        }
+        None => {
+            let spec = args.spec.spec();
+            spec.validate()?;
+            toml::to_string(&spec)?
+        }
+    };
+    runtime()?.block_on(async {
+        let mut client = args.connection.client().await?;
+        let id = client
+            .submit(v1::SubmitRequest { spec_toml })
+            .await
+            .map_err(status_error)?
+            .into_inner()
+            .experiment_id;
+        println!("{id}");
+        if args.watch {
+            watch_until_done(&mut client, id).await?;
+        }
+        Ok(())
+    })
+}
+
+pub fn watch(args: ExperimentArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut client = args.connection.client().await?;
+        watch_until_done(&mut client, args.experiment_id).await
+    })
+}
+
+pub fn status(args: ExperimentArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut client = args.connection.client().await?;
+        let progress = client
+            .status(v1::ExperimentRef {
+                experiment_id: args.experiment_id,
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        print_progress(&progress);
+        Ok(())
+    })
+}
+
+pub fn list(args: ListArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut client = args.connection.client().await?;
+        let list = client
+            .list(v1::ListRequest {})
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        if list.experiments.is_empty() {
+            println!("no experiments");
+        }
+        list.experiments.iter().for_each(print_progress);
+        Ok(())
+    })
+}
+
+pub fn cancel(args: ExperimentArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async {
+        let mut client = args.connection.client().await?;
+        let progress = client
+            .cancel(v1::ExperimentRef {
+                experiment_id: args.experiment_id,
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        print_progress(&progress);
+        Ok(())
+    })
+}

@@ -1,0 +1,91 @@
+//! `poms-master serve`: run submitted experiments on the workers that dial in.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Args;
+use poms_master::service::registry::Limits;
+use poms_master::service::workers_api::Heartbeats;
+use poms_master::service::{ServeConfig, serve};
+
+/// Flags of `serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port; the chosen address is printed).
+    #[arg(long, env = "POMS_LISTEN", default_value = "0.0.0.0:50051")]
+    listen: SocketAddr,
+    /// Shared bearer token required from workers and clients.
+    #[arg(long, env = "POMS_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// PEM certificate chain for TLS (with --tls-key).
+    #[arg(long, env = "POMS_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key for TLS (with --tls-cert).
+    #[arg(long, env = "POMS_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Folder under which every experiment gets its results folder.
+    #[arg(long, env = "POMS_RESULTS", default_value = "results")]
+    results: PathBuf,
+    /// Heartbeat interval on worker streams, milliseconds.
+    #[arg(long, default_value_t = 1000)]
+    heartbeat_ms: u64,
+    /// Silence after which a worker is dropped and its batches re-queued, milliseconds.
+    #[arg(long, default_value_t = 10_000)]
+    heartbeat_timeout_ms: u64,
+    /// Largest gRPC message, MiB.
+    #[arg(long, default_value_t = 64)]
+    max_message_mib: usize,
+    /// Largest batch_size a submitted spec may ask for.
+    #[arg(long, default_value_t = 100_000)]
+    max_batch_size: u64,
+    /// Most policies sent to a worker in one message.
+    #[arg(long, default_value_t = 256)]
+    max_chunk: usize,
+}
+
+pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
+    if args.heartbeat_ms == 0 || args.heartbeat_timeout_ms <= args.heartbeat_ms {
+        anyhow::bail!("--heartbeat-timeout-ms must exceed --heartbeat-ms, which must be above 0");
+    }
+    if args.max_chunk == 0 || args.max_message_mib == 0 {
+        anyhow::bail!("--max-chunk and --max-message-mib must be at least 1");
+    }
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some((
+            std::fs::read(cert).with_context(|| format!("reading {}", cert.display()))?,
+            std::fs::read(key).with_context(|| format!("reading {}", key.display()))?,
+        )),
+        _ => None,
+    };
+    let mut config = ServeConfig::new(args.results.clone());
+    config.token = args.token.clone();
+    config.tls = tls;
+    config.heartbeats = Heartbeats {
+        interval: Duration::from_millis(args.heartbeat_ms),
+        timeout: Duration::from_millis(args.heartbeat_timeout_ms),
+    };
+    config.max_message_bytes = args.max_message_mib << 20;
+    config.limits = Limits {
+        max_batch_size: args.max_batch_size,
+        max_chunk: args.max_chunk,
+    };
+    std::fs::create_dir_all(&args.results)
+        .with_context(|| format!("creating {}", args.results.display()))?;
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(args.listen)
+            .await
+            .with_context(|| format!("listening on {}", args.listen))?;
+        let address = listener.local_addr()?;
+        // Readiness line for people, scripts and tests.
+        println!("poms-master listening on {address}");
+        if config.token.is_none() {
+            tracing::warn!("no --token: any client on the network can submit experiments");
+        }
+        serve(config, listener, super::shutdown_signal()).await?;
+        tracing::info!("server stopped");
+        anyhow::Ok(())
+    })
+}

@@ -1,0 +1,146 @@
+//! The `Experiments` gRPC service over the [`Registry`].
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use poms_proto::v1;
+use tokio::sync::mpsc;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status};
+
+use super::registry::{Registry, SubmitError, is_terminal};
+
+/// Elites per `ArchivePage`.
+const PAGE: usize = 256;
+
+/// Serves experiment submission and monitoring.
+#[derive(Debug, Clone)]
+pub struct ExperimentsApi {
+    registry: Arc<Registry>,
+}
+
+impl ExperimentsApi {
+    /// The API over `registry`.
+    pub fn new(registry: Arc<Registry>) -> Self {
+        Self { registry }
+    }
+
+    fn entry(&self, reference: &v1::ExperimentRef) -> Result<Arc<super::registry::Entry>, Status> {
+        self.registry.get(&reference.experiment_id).ok_or_else(|| {
+            Status::not_found(format!("no experiment `{}`", reference.experiment_id))
+        })
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl v1::experiments_server::Experiments for ExperimentsApi {
+    type WatchStream = BoxStream<v1::Progress>;
+    type GetArchiveStream = BoxStream<v1::ArchivePage>;
+
+    async fn submit(
+        &self,
+        request: Request<v1::SubmitRequest>,
+    ) -> Result<Response<v1::SubmitResponse>, Status> {
+        let registry = Arc::clone(&self.registry);
+        let spec = request.into_inner().spec_toml;
+        let entry = tokio::task::spawn_blocking(move || registry.submit(&spec))
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(|error| match error {
+                SubmitError::Parse(_) | SubmitError::Invalid(_) => {
+                    Status::invalid_argument(error.to_string())
+                }
+                SubmitError::Results(_) => Status::internal(error.to_string()),
+            })?;
+        Ok(Response::new(v1::SubmitResponse {
+            experiment_id: entry.id.clone(),
+        }))
+    }
+
+    async fn watch(
+        &self,
+        request: Request<v1::ExperimentRef>,
+    ) -> Result<Response<Self::WatchStream>, Status> {
+        let mut updates = self.entry(request.get_ref())?.subscribe();
+        let (tx, rx) = mpsc::channel(16);
+        tokio::spawn(async move {
+            loop {
+                let progress = updates.borrow_and_update().clone();
+                let terminal = is_terminal(progress.state);
+                if tx.send(Ok(progress)).await.is_err() || terminal {
+                    break;
+                }
+                if updates.changed().await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn status(
+        &self,
+        request: Request<v1::ExperimentRef>,
+    ) -> Result<Response<v1::Progress>, Status> {
+        Ok(Response::new(self.entry(request.get_ref())?.progress()))
+    }
+
+    async fn list(
+        &self,
+        _: Request<v1::ListRequest>,
+    ) -> Result<Response<v1::ListResponse>, Status> {
+        Ok(Response::new(v1::ListResponse {
+            experiments: self.registry.list().iter().map(|e| e.progress()).collect(),
+        }))
+    }
+
+    async fn cancel(
+        &self,
+        request: Request<v1::ExperimentRef>,
+    ) -> Result<Response<v1::Progress>, Status> {
+        let entry = self.entry(request.get_ref())?;
+        entry.cancel();
+        Ok(Response::new(entry.progress()))
+    }
+
+    async fn get_archive(
+        &self,
+        request: Request<v1::ExperimentRef>,
+    ) -> Result<Response<Self::GetArchiveStream>, Status> {
+        let entry = self.entry(request.get_ref())?;
+        let archive = entry.archive().ok_or_else(|| {
+            Status::unavailable(
+                "no archive yet: the first snapshot is taken after the initial population",
+            )
+        })?;
+        let param_count = entry.spec.env.spec().param_count() as u32;
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            let mut cells = archive.filled_cells().to_vec();
+            cells.sort_unstable();
+            let total = cells.len() as u64;
+            for page_cells in cells.chunks(PAGE) {
+                let mut page = v1::ArchivePage {
+                    param_count,
+                    descriptor_len: archive.axes().len() as u32,
+                    total,
+                    ..Default::default()
+                };
+                for cell in page_cells {
+                    if let Some(elite) = archive.get(*cell) {
+                        page.cells.push(*cell as u64);
+                        page.descriptors.extend_from_slice(&elite.descriptor);
+                        poms_proto::pack_f32(&elite.params, &mut page.params);
+                    }
+                }
+                if tx.send(Ok(page)).await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}

@@ -1,0 +1,134 @@
+//! The serving master: experiments submitted over gRPC, evaluated by any number of
+//! `poms-worker` processes that dial in.
+//!
+//! - [`dispatcher`]: chunks waiting, chunks in flight, worker credit; the promises
+//!   "no evaluation lost or applied twice" live here.
+//! - [`remote_pool`]: the [`crate::evaluator::Evaluator`] over the dispatcher, so the
+//!   same driver runs embedded or distributed.
+//! - [`workers_api`], [`experiments_api`]: the two gRPC services; [`registry`]: the
+//!   experiments and their threads; [`auth`]: the shared bearer token.
+//!
+//! Health checking (`grpc.health.v1`) and reflection are served without the token, so
+//! standard probes and `grpcurl list` work; everything else needs it when one is set.
+
+pub mod auth;
+pub mod dispatcher;
+pub mod experiments_api;
+pub mod registry;
+pub mod remote_pool;
+pub mod workers_api;
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use poms_proto::v1;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+
+use self::auth::RequireToken;
+use self::dispatcher::Dispatcher;
+use self::experiments_api::ExperimentsApi;
+use self::registry::{Limits, Registry};
+use self::workers_api::{Heartbeats, WorkersApi};
+
+/// Everything `serve` needs.
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    /// Shared bearer token for workers and clients; `None` accepts every call.
+    pub token: Option<String>,
+    /// PEM certificate chain and private key; plain HTTP/2 without them.
+    pub tls: Option<(Vec<u8>, Vec<u8>)>,
+    /// Folder under which each experiment gets its results folder.
+    pub results_root: PathBuf,
+    /// Worker heartbeat interval and timeout.
+    pub heartbeats: Heartbeats,
+    /// Largest gRPC message accepted or sent, bytes.
+    pub max_message_bytes: usize,
+    /// Spec and chunk limits.
+    pub limits: Limits,
+}
+
+impl ServeConfig {
+    /// Defaults suited to a LAN or one machine.
+    pub fn new(results_root: PathBuf) -> Self {
+        Self {
+            token: None,
+            tls: None,
+            results_root,
+            heartbeats: Heartbeats {
+                interval: Duration::from_secs(1),
+                timeout: Duration::from_secs(10),
+            },
+            max_message_bytes: 64 << 20,
+            limits: Limits {
+                max_batch_size: 100_000,
+                max_chunk: 256,
+            },
+        }
+    }
+}
+
+/// Why the server stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// Transport failure (TLS set-up, the listener).
+    #[error("gRPC server: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    /// Reflection could not load the descriptors.
+    #[error("gRPC reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+}
+
+/// Serves until `shutdown` resolves.
+pub async fn serve(
+    config: ServeConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), ServeError> {
+    let dispatcher = Arc::new(Dispatcher::new());
+    let registry = Arc::new(Registry::new(
+        Arc::clone(&dispatcher),
+        config.results_root.clone(),
+        config.limits,
+    ));
+    let guard = RequireToken::new(config.token.as_deref());
+    let check = move |request| guard.check(request);
+
+    let workers =
+        v1::workers_server::WorkersServer::new(WorkersApi::new(dispatcher, config.heartbeats))
+            .max_decoding_message_size(config.max_message_bytes)
+            .max_encoding_message_size(config.max_message_bytes);
+    let experiments = v1::experiments_server::ExperimentsServer::new(ExperimentsApi::new(registry))
+        .max_decoding_message_size(config.max_message_bytes)
+        .max_encoding_message_size(config.max_message_bytes);
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health
+        .set_serving::<v1::workers_server::WorkersServer<WorkersApi>>()
+        .await;
+    health
+        .set_serving::<v1::experiments_server::ExperimentsServer<ExperimentsApi>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(poms_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+
+    let mut server = Server::builder().tcp_nodelay(true);
+    if let Some((cert, key)) = &config.tls {
+        server =
+            server.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
+    }
+    server
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(InterceptedService::new(workers, check.clone()))
+        .add_service(InterceptedService::new(experiments, check))
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await?;
+    Ok(())
+}

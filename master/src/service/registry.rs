@@ -1,0 +1,258 @@
+//! The experiments a serving master runs: submission, a thread per running experiment,
+//! progress for watchers, cancellation and archive snapshots.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use poms_proto::v1;
+use tokio::sync::watch;
+
+use super::dispatcher::Dispatcher;
+use super::remote_pool::RemotePool;
+use crate::archive::{GridArchive, Insertion};
+use crate::config::{ExperimentSpec, SpecError};
+use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
+use crate::operators::Candidate;
+use crate::results::{self, ResultsError};
+
+/// Limits a submitted spec must respect on this master.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Largest `batch_size` accepted.
+    pub max_batch_size: u64,
+    /// Most policies sent to a worker in one message.
+    pub max_chunk: usize,
+}
+
+/// Why a submission was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The TOML does not describe a spec (unknown field or value, wrong type).
+    #[error("invalid spec: {0}")]
+    Parse(String),
+    /// A field has a value that cannot run.
+    #[error(transparent)]
+    Invalid(#[from] SpecError),
+    /// The results folder could not be created.
+    #[error(transparent)]
+    Results(#[from] ResultsError),
+}
+
+/// One submitted experiment.
+#[derive(Debug)]
+pub struct Entry {
+    /// Its id.
+    pub id: String,
+    /// What it runs.
+    pub spec: ExperimentSpec,
+    /// Where its results go.
+    pub dir: PathBuf,
+    progress: watch::Sender<v1::Progress>,
+    cancelled: Arc<AtomicBool>,
+    snapshot: Mutex<Option<Arc<GridArchive>>>,
+}
+
+impl Entry {
+    /// The latest progress.
+    pub fn progress(&self) -> v1::Progress {
+        self.progress.borrow().clone()
+    }
+
+    /// A receiver that sees every progress update.
+    pub fn subscribe(&self) -> watch::Receiver<v1::Progress> {
+        self.progress.subscribe()
+    }
+
+    /// Asks the experiment to stop; it ends in the `CANCELLED` state.
+    pub fn cancel(&self) {
+        self.cancelled.store(true, Ordering::SeqCst);
+    }
+
+    /// The archive as of the last loop boundary (the final one once the run ended).
+    pub fn archive(&self) -> Option<Arc<GridArchive>> {
+        self.snapshot
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    fn set_snapshot(&self, archive: &GridArchive) {
+        *self.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(archive.clone()));
+    }
+}
+
+/// Whether a progress state is final.
+pub fn is_terminal(state: i32) -> bool {
+    matches!(
+        v1::ExperimentState::try_from(state),
+        Ok(v1::ExperimentState::Done
+            | v1::ExperimentState::Failed
+            | v1::ExperimentState::Cancelled)
+    )
+}
+
+/// All experiments of this master.
+#[derive(Debug)]
+pub struct Registry {
+    dispatcher: Arc<Dispatcher>,
+    results_root: PathBuf,
+    limits: Limits,
+    experiments: Mutex<Vec<Arc<Entry>>>,
+}
+
+impl Registry {
+    /// A registry writing results under `results_root`.
+    pub fn new(dispatcher: Arc<Dispatcher>, results_root: PathBuf, limits: Limits) -> Self {
+        Self {
+            dispatcher,
+            results_root,
+            limits,
+            experiments: Mutex::new(Vec::new()),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Arc<Entry>>> {
+        self.experiments.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Every experiment, in submission order.
+    pub fn list(&self) -> Vec<Arc<Entry>> {
+        self.lock().clone()
+    }
+
+    /// The experiment `id`.
+    pub fn get(&self, id: &str) -> Option<Arc<Entry>> {
+        self.lock().iter().find(|e| e.id == id).cloned()
+    }
+
+    /// Validates `spec_toml` and starts the experiment on its own thread.
+    pub fn submit(&self, spec_toml: &str) -> Result<Arc<Entry>, SubmitError> {
+        let spec: ExperimentSpec =
+            toml::from_str(spec_toml).map_err(|e| SubmitError::Parse(e.to_string()))?;
+        spec.validate()?;
+        if spec.batch_size > self.limits.max_batch_size {
+            return Err(SpecError {
+                field: "batch_size",
+                problem: format!(
+                    "{} exceeds this master's limit of {} (--max-batch-size)",
+                    spec.batch_size, self.limits.max_batch_size
+                ),
+            }
+            .into());
+        }
+        let mut experiments = self.lock();
+        let base = format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed);
+        let (id, dir) = (1..)
+            .map(|n| {
+                let id = format!("{base}-{n}");
+                let dir = self.results_root.join(&id);
+                (id, dir)
+            })
+            .find(|(id, dir)| !dir.exists() && !experiments.iter().any(|e| &e.id == id))
+            .unwrap_or_else(|| unreachable!("an unbounded range always has a free name"));
+        results::prepare_dir(&dir, false)?;
+        let experiment = Experiment::new(spec.clone())?;
+        let progress = v1::Progress {
+            experiment_id: id.clone(),
+            state: v1::ExperimentState::Running as i32,
+            env: spec.env.to_string(),
+            algo: spec.algo.to_string(),
+            budget: spec.evals,
+            results_dir: dir.display().to_string(),
+            ..Default::default()
+        };
+        let entry = Arc::new(Entry {
+            id: id.clone(),
+            spec,
+            dir,
+            progress: watch::Sender::new(progress),
+            cancelled: Arc::new(AtomicBool::new(false)),
+            snapshot: Mutex::new(None),
+        });
+        experiments.push(Arc::clone(&entry));
+        drop(experiments);
+
+        let pool = RemotePool::new(
+            Arc::clone(&self.dispatcher),
+            id.clone(),
+            Arc::clone(&entry.cancelled),
+            self.limits.max_chunk,
+        );
+        let runner = Arc::clone(&entry);
+        let spawned = std::thread::Builder::new()
+            .name(format!("experiment {id}"))
+            .spawn(move || run_experiment(&runner, experiment, pool));
+        if let Err(error) = spawned {
+            entry.progress.send_modify(|p| {
+                p.state = v1::ExperimentState::Failed as i32;
+                p.error = format!("could not start a thread: {error}");
+            });
+        }
+        tracing::info!(experiment = %id, "experiment submitted");
+        Ok(entry)
+    }
+}
+
+fn run_experiment(entry: &Entry, mut experiment: Experiment, mut pool: RemotePool) {
+    let mut publisher = Publisher {
+        entry,
+        loop_index: 0,
+    };
+    let outcome = results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
+    entry.set_snapshot(experiment.archive());
+    entry.progress.send_modify(|p| {
+        p.evaluations = experiment.evaluations();
+        p.coverage = experiment.archive().coverage();
+        p.filled = experiment.archive().filled_count() as u64;
+        match &outcome {
+            Ok(()) => p.state = v1::ExperimentState::Done as i32,
+            Err(_) if entry.cancelled.load(Ordering::SeqCst) => {
+                p.state = v1::ExperimentState::Cancelled as i32;
+            }
+            Err(error) => {
+                p.state = v1::ExperimentState::Failed as i32;
+                p.error = error.to_string();
+            }
+        }
+    });
+    match outcome {
+        Ok(()) => tracing::info!(experiment = %entry.id, "experiment done"),
+        Err(error) => tracing::warn!(experiment = %entry.id, "experiment stopped: {error}"),
+    }
+}
+
+/// Publishes progress after every iteration and stops the run once cancelled.
+struct Publisher<'a> {
+    entry: &'a Entry,
+    loop_index: u64,
+}
+
+impl Observer for Publisher<'_> {
+    fn iteration(
+        &mut self,
+        record: &IterationRecord,
+        _: &[Candidate],
+        _: &[Insertion],
+        archive: &GridArchive,
+    ) -> Result<(), ObserverError> {
+        if record.loop_index != self.loop_index {
+            self.entry.set_snapshot(archive);
+            self.loop_index = record.loop_index;
+        }
+        self.entry.progress.send_modify(|p| {
+            p.evaluations = record.evaluations;
+            p.coverage = record.coverage;
+            p.filled = record.filled as u64;
+            p.r#loop = record.loop_index;
+            p.parameter_space_share = record.parameter_space_share;
+            if let Some(refit) = record.refit {
+                p.manifold_test_loss = Some(refit.test_loss);
+            }
+        });
+        if self.entry.cancelled.load(Ordering::SeqCst) {
+            return Err("cancelled".into());
+        }
+        Ok(())
+    }
+}

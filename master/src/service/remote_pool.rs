@@ -1,0 +1,90 @@
+//! The gRPC implementation of [`Evaluator`]: batches go to whichever workers are connected.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use poms_envs::{EnvSpec, Evaluation};
+
+use super::dispatcher::Dispatcher;
+use crate::evaluator::{Evaluator, EvaluatorError};
+
+/// Sends an experiment's batches through the shared [`Dispatcher`] and waits for them.
+#[derive(Debug)]
+pub struct RemotePool {
+    dispatcher: Arc<Dispatcher>,
+    experiment_id: String,
+    cancelled: Arc<AtomicBool>,
+    max_chunk: usize,
+}
+
+impl RemotePool {
+    /// A pool for one experiment; setting `cancelled` makes a waiting `evaluate` give up.
+    pub fn new(
+        dispatcher: Arc<Dispatcher>,
+        experiment_id: String,
+        cancelled: Arc<AtomicBool>,
+        max_chunk: usize,
+    ) -> Self {
+        Self {
+            dispatcher,
+            experiment_id,
+            cancelled,
+            max_chunk: max_chunk.max(1),
+        }
+    }
+
+    /// Chunks small enough that every connected thread gets about two, so one slow worker
+    /// does not hold up an iteration; results do not depend on it.
+    fn chunk_size(&self, batch: usize) -> usize {
+        let threads = self.dispatcher.worker_threads().max(4) as usize;
+        batch.div_ceil(2 * threads).clamp(1, self.max_chunk)
+    }
+}
+
+impl Evaluator for RemotePool {
+    fn evaluate(
+        &mut self,
+        env: &EnvSpec,
+        task_seed: u64,
+        batch: &[Vec<f32>],
+    ) -> Result<Vec<Evaluation>, EvaluatorError> {
+        let chunk_size = self.chunk_size(batch.len());
+        let (ids, replies) =
+            self.dispatcher
+                .submit(&self.experiment_id, env, task_seed, batch, chunk_size);
+        let mut slots: Vec<Option<Evaluation>> = vec![None; batch.len()];
+        let mut waiting = ids.len();
+        while waiting > 0 {
+            match replies.recv_timeout(Duration::from_millis(100)) {
+                Ok(reply) => {
+                    for (i, evaluation) in reply.evaluations.into_iter().enumerate() {
+                        if let Some(slot) = slots.get_mut(reply.offset + i) {
+                            *slot = Some(evaluation);
+                        }
+                    }
+                    waiting -= 1;
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    if self.cancelled.load(Ordering::SeqCst) {
+                        self.dispatcher.abandon(&ids);
+                        return Err(EvaluatorError::Unavailable("experiment cancelled".into()));
+                    }
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(EvaluatorError::Unavailable(
+                        "dispatcher dropped the batch".into(),
+                    ));
+                }
+            }
+        }
+        let evaluations: Vec<Evaluation> = slots.into_iter().flatten().collect();
+        if evaluations.len() != batch.len() {
+            return Err(EvaluatorError::WrongResultCount {
+                expected: batch.len(),
+                got: evaluations.len(),
+            });
+        }
+        Ok(evaluations)
+    }
+}

@@ -1,0 +1,151 @@
+//! `poms-worker`: a stateless evaluator that dials in to a `poms-master`.
+
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use poms_worker::client::{self, WorkerConfig};
+
+/// Evaluate PoMS policy batches for a master. Workers hold no state: start and stop any
+/// number of them at any time.
+#[derive(Debug, Parser)]
+#[command(name = "poms-worker", version, about)]
+struct Args {
+    /// The master's URL (https:// when it serves TLS).
+    #[arg(long, env = "POMS_MASTER", default_value = "http://127.0.0.1:50051")]
+    master: String,
+    /// Rollout threads (0 = one per core).
+    #[arg(long, env = "POMS_THREADS", default_value_t = 0)]
+    threads: usize,
+    /// Shared bearer token, if the master was given one.
+    #[arg(long, env = "POMS_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Name in the master's logs [default: HOSTNAME-PID].
+    #[arg(long, env = "POMS_WORKER_ID")]
+    id: Option<String>,
+    /// Batches held at once (one evaluating, the rest queued).
+    #[arg(long, default_value_t = 2)]
+    prefetch: u32,
+    /// PEM CA certificate to trust for a TLS master.
+    #[arg(long, env = "POMS_TLS_CA")]
+    tls_ca: Option<std::path::PathBuf>,
+    /// Longest pause between reconnection attempts, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    max_backoff_secs: f64,
+    /// Largest message accepted from the master, MiB.
+    #[arg(long, default_value_t = 64)]
+    max_message_mib: usize,
+    /// Log line format (filter with RUST_LOG).
+    #[arg(long, value_enum, env = "POMS_LOG_FORMAT", default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    init_logging(args.log_format);
+    match run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    if !(args.max_backoff_secs.is_finite() && args.max_backoff_secs > 0.0) {
+        anyhow::bail!("--max-backoff-secs must be a positive number of seconds");
+    }
+    let threads = if args.threads == 0 {
+        std::thread::available_parallelism().map_or(1, usize::from)
+    } else {
+        args.threads
+    };
+    let tls_ca = args
+        .tls_ca
+        .as_ref()
+        .map(|path| std::fs::read(path).with_context(|| format!("reading {}", path.display())))
+        .transpose()?;
+    let worker_id = args.id.clone().unwrap_or_else(default_worker_id);
+    let name = worker_id.clone();
+    let config = WorkerConfig {
+        master: args.master.clone(),
+        worker_id,
+        threads,
+        prefetch: args.prefetch.max(1),
+        token: args.token.clone(),
+        tls_ca,
+        max_backoff: Duration::from_secs_f64(args.max_backoff_secs),
+        max_message_bytes: args.max_message_mib.saturating_mul(1 << 20),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let stats = runtime.block_on(async move {
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            wait_for_signal().await;
+            let _ = stop.send(true);
+        });
+        client::run(config, stopped).await
+    })?;
+    println!(
+        "poms-worker {name}: stopped after {} batches ({} policies)",
+        stats.batches, stats.policies
+    );
+    Ok(())
+}
+
+fn default_worker_id() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "worker".to_owned());
+    format!("{host}-{}", std::process::id())
+}
+
+async fn wait_for_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match (
+            signal(SignalKind::terminate()),
+            signal(SignalKind::interrupt()),
+        ) {
+            (Ok(mut term), Ok(mut int)) => {
+                tokio::select! {
+                    _ = term.recv() => {}
+                    _ = int.recv() => {}
+                }
+            }
+            _ => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,poms_worker=info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
