@@ -3,6 +3,7 @@
 use std::fmt;
 use std::str::FromStr;
 
+use crate::panda;
 use crate::policy::PolicyShape;
 use crate::striker2d;
 use crate::task::Task;
@@ -13,16 +14,19 @@ use crate::task::Task;
 pub enum EnvKind {
     /// 2D air-hockey striker (rapier2d).
     Striker2d,
+    /// Franka Panda arm striking a ball on a table (rapier3d).
+    PandaStriker,
 }
 
 impl EnvKind {
     /// Every environment, in a stable order.
-    pub const ALL: &'static [EnvKind] = &[EnvKind::Striker2d];
+    pub const ALL: &'static [EnvKind] = &[EnvKind::Striker2d, EnvKind::PandaStriker];
 
     /// The name used on the command line and in specs.
     pub fn name(self) -> &'static str {
         match self {
             EnvKind::Striker2d => "striker2d",
+            EnvKind::PandaStriker => "panda-striker",
         }
     }
 
@@ -30,6 +34,7 @@ impl EnvKind {
     pub fn spec(self) -> EnvSpec {
         match self {
             EnvKind::Striker2d => striker2d::spec(),
+            EnvKind::PandaStriker => panda::spec(),
         }
     }
 }
@@ -141,6 +146,7 @@ impl EnvSpec {
                 let _ = seed; // 2D-Striker has no randomness.
                 Box::new(striker2d::Striker2d::new())
             }
+            EnvKind::PandaStriker => Box::new(panda::PandaStriker::new()), // deterministic
         }
     }
 }
