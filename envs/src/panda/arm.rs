@@ -38,7 +38,9 @@ pub const SCENERY_GROUP: Group = Group::GROUP_3;
 
 /// Capsule radius of the base and of the link starting at each DH frame.
 const BASE_RADIUS: f32 = 0.06;
-const LINK_RADIUS: [f32; JOINTS] = [0.06, 0.06, 0.055, 0.055, 0.05, 0.045, 0.04];
+const LINK_RADIUS: [f32; JOINTS] = [0.06, 0.06, 0.055, 0.055, 0.05, 0.045, 0.03];
+/// How far short of the flange the last link's capsule ends (metres).
+const HAND_CLEARANCE: f64 = 0.05;
 /// Density of the arm's colliders (kg/m³); with kinematic joints it only sets the
 /// masses reported by rapier.
 const ARM_DENSITY: f32 = 1000.0;
@@ -54,7 +56,11 @@ const PADDLE_RESTITUTION: f32 = 0.5;
 fn to_pose(frame: &kinematics::Frame) -> Pose {
     let [x, y, z, w] = frame.quaternion();
     Pose::from_parts(
-        Vector::new(frame.pos[0] as f32, frame.pos[1] as f32, frame.pos[2] as f32),
+        Vector::new(
+            frame.pos[0] as f32,
+            frame.pos[1] as f32,
+            frame.pos[2] as f32,
+        ),
         Rotation::from_xyzw(x as f32, y as f32, z as f32, w as f32).normalize(),
     )
 }
@@ -73,11 +79,11 @@ fn x_to_z() -> Rotation {
 pub struct Arm {
     /// Link bodies, DH frames 1..=7.
     pub links: [RigidBodyHandle; JOINTS],
-    /// The joints, joint `i` moving `links[i]`.
-    pub joints: [MultibodyJointHandle; JOINTS],
     /// The paddle collider (on link 7).
     pub paddle: ColliderHandle,
     dt: f32,
+    /// Set by [`Arm::freeze`]: the joint positions the arm was frozen at.
+    frozen: Option<[f32; JOINTS]>,
 }
 
 impl Arm {
@@ -96,20 +102,20 @@ impl Arm {
             Some(base),
         );
         let mut links = [base; JOINTS];
-        let mut joints = Vec::with_capacity(JOINTS);
         let mut parent = base;
-        let mut paddle = None;
         for i in 0..JOINTS {
             let body = world.insert_body(
                 RigidBodyBuilder::dynamic()
                     .pose(to_pose(&frames[i]))
                     .can_sleep(false),
             );
-            // A capsule from this DH origin to the next one (or to the flange).
+            // A capsule from this DH origin to the next one; the last link's stops
+            // short of the flange so the paddle is the only part of the hand that
+            // reaches down to the ball.
             let next = if i + 1 < JOINTS {
                 kinematics::joint_offset(i + 1).pos
             } else {
-                [0.0, 0.0, kinematics::FLANGE_D]
+                [0.0, 0.0, kinematics::FLANGE_D - HAND_CLEARANCE]
             };
             let length = next.iter().map(|v| v * v).sum::<f64>().sqrt();
             let shape = if length > 1e-6 {
@@ -125,28 +131,6 @@ impl Arm {
                 shape.density(ARM_DENSITY).collision_groups(groups),
                 Some(body),
             );
-            if i + 1 == JOINTS {
-                let flange = Pose::from_translation(Vector::new(
-                    0.0,
-                    0.0,
-                    kinematics::FLANGE_D as f32,
-                ));
-                let centre = Pose::from_translation(Vector::new(
-                    PADDLE_CENTRE[0],
-                    PADDLE_CENTRE[1],
-                    PADDLE_CENTRE[2],
-                ));
-                let [hx, hy, hz] = PADDLE_HALF_EXTENTS;
-                paddle = Some(world.insert_collider(
-                    ColliderBuilder::cuboid(hx, hy, hz)
-                        .position(flange * centre)
-                        .density(ARM_DENSITY)
-                        .friction(PADDLE_FRICTION)
-                        .restitution(PADDLE_RESTITUTION)
-                        .collision_groups(groups),
-                    Some(body),
-                ));
-            }
             let frame1 = to_pose(&kinematics::joint_offset(i)) * Pose::from_rotation(x_to_z());
             let frame2 = Pose::from_rotation(x_to_z());
             let joint = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
@@ -154,26 +138,35 @@ impl Arm {
                 .local_frame2(frame2)
                 .contacts_enabled(false)
                 .build();
-            let handle = world
+            // Only a cycle makes rapier refuse a joint, and a fresh chain has none; the
+            // multibody is found again through its links, so the handle is not kept.
+            let _ = world
                 .multibody_joints
                 .insert_kinematic(parent, body, joint, true);
-            joints.push(handle);
             links[i] = body;
             parent = body;
         }
-        let joints: [MultibodyJointHandle; JOINTS] = match joints
-            .into_iter()
-            .collect::<Option<Vec<_>>>()
-            .and_then(|v| v.try_into().ok())
-        {
-            Some(j) => j,
-            None => unreachable!("a fresh chain of 7 joints is always a valid multibody"),
-        };
+        let flange = Pose::from_translation(Vector::new(0.0, 0.0, kinematics::FLANGE_D as f32));
+        let centre = Pose::from_translation(Vector::new(
+            PADDLE_CENTRE[0],
+            PADDLE_CENTRE[1],
+            PADDLE_CENTRE[2],
+        ));
+        let [hx, hy, hz] = PADDLE_HALF_EXTENTS;
+        let paddle = world.insert_collider(
+            ColliderBuilder::cuboid(hx, hy, hz)
+                .position(flange * centre)
+                .density(ARM_DENSITY)
+                .friction(PADDLE_FRICTION)
+                .restitution(PADDLE_RESTITUTION)
+                .collision_groups(groups),
+            Some(parent),
+        );
         let mut arm = Self {
             links,
-            joints,
-            paddle: paddle.unwrap_or_else(|| unreachable!("the last link has the paddle")),
+            paddle,
             dt: world.integration_parameters.dt,
+            frozen: None,
         };
         arm.set_configuration(world, q);
         arm
@@ -182,7 +175,8 @@ impl Arm {
     /// Sets the joint coordinates to `q` and the velocities to zero, and moves the link
     /// bodies there.
     pub fn set_configuration(&mut self, world: &mut PhysicsWorld, q: &[f64; JOINTS]) {
-        let Some((multibody, _)) = world.multibody_joints.get_mut(self.joints[0]) else {
+        let Some(multibody) = Self::multibody_mut(&mut world.multibody_joints, self.links[0])
+        else {
             return;
         };
         // The first forward kinematics fixes the root (a fixed base has no free dof).
@@ -197,6 +191,19 @@ impl Arm {
         multibody.update_rigid_bodies(&mut world.bodies, true);
     }
 
+    fn multibody(world: &PhysicsWorld, link: RigidBodyHandle) -> Option<&Multibody> {
+        let id = world.multibody_joints.rigid_body_link(link)?;
+        world.multibody_joints.get_multibody(id.multibody)
+    }
+
+    fn multibody_mut(
+        joints: &mut MultibodyJointSet,
+        link: RigidBodyHandle,
+    ) -> Option<&mut Multibody> {
+        let id = *joints.rigid_body_link(link)?;
+        joints.get_multibody_mut(id.multibody)
+    }
+
     fn coordinates_of(multibody: &Multibody) -> [f32; JOINTS] {
         let mut q = [0.0; JOINTS];
         // Link 0 is the fixed base; links 1..=7 carry one angular coordinate each (AngX).
@@ -208,16 +215,19 @@ impl Arm {
 
     /// Joint positions (radians).
     pub fn positions(&self, world: &PhysicsWorld) -> [f32; JOINTS] {
-        world
-            .multibody_joints
-            .get(self.joints[0])
-            .map_or([f32::NAN; JOINTS], |(mb, _)| Self::coordinates_of(mb))
+        if let Some(q) = self.frozen {
+            return q;
+        }
+        Self::multibody(world, self.links[0]).map_or([f32::NAN; JOINTS], Self::coordinates_of)
     }
 
     /// Joint velocities (rad/s).
     pub fn velocities(&self, world: &PhysicsWorld) -> [f32; JOINTS] {
+        if self.frozen.is_some() {
+            return [0.0; JOINTS];
+        }
         let mut v = [f32::NAN; JOINTS];
-        if let Some((mb, _)) = world.multibody_joints.get(self.joints[0]) {
+        if let Some(mb) = Self::multibody(world, self.links[0]) {
             let gv = mb.generalized_velocity();
             for (k, out) in v.iter_mut().enumerate() {
                 *out = gv.get(k).copied().unwrap_or(f32::NAN);
@@ -228,10 +238,15 @@ impl Arm {
 
     /// Commands joint velocities (rad/s) for the next step, clipped so that no joint
     /// passes its limit during the step.
+    /// Does nothing once the arm is frozen.
     pub fn command(&mut self, world: &mut PhysicsWorld, velocity: &[f32; JOINTS]) {
+        if self.frozen.is_some() {
+            return;
+        }
         let q = self.positions(world);
         let dt = self.dt;
-        let Some((multibody, _)) = world.multibody_joints.get_mut(self.joints[0]) else {
+        let Some(multibody) = Self::multibody_mut(&mut world.multibody_joints, self.links[0])
+        else {
             return;
         };
         let mut gv = multibody.generalized_velocity_mut();
@@ -240,6 +255,33 @@ impl Arm {
             let high = (Q_MAX[k] as f32 - q[k]) / dt;
             gv[k] = velocity[k].clamp(low.min(0.0), high.max(0.0));
         }
+    }
+
+    /// Holds the arm still for good: the multibody is dissolved and every link body
+    /// becomes a fixed body where it stands.
+    ///
+    /// Physically this changes nothing (a kinematic arm at zero joint velocity is already
+    /// an immovable obstacle for the ball), but rapier rebuilds a multibody's mass matrix
+    /// and Jacobians four times per step even when nothing moves; that is most of the
+    /// cost of a step, and most steps of an episode come after the acting phase.
+    pub fn freeze(&mut self, world: &mut PhysicsWorld) {
+        if self.frozen.is_some() {
+            return;
+        }
+        self.frozen = Some(self.positions(world));
+        world
+            .multibody_joints
+            .remove_multibody_articulations(self.links[0], false);
+        for link in self.links {
+            if let Some(body) = world.bodies.get_mut(link) {
+                body.set_body_type(RigidBodyType::Fixed, false);
+            }
+        }
+    }
+
+    /// Whether [`Arm::freeze`] was called.
+    pub fn is_frozen(&self) -> bool {
+        self.frozen.is_some()
     }
 
     /// World pose of the flange (end effector).

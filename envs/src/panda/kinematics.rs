@@ -38,7 +38,9 @@ pub const DH_ALPHA: [f64; JOINTS] = [
 pub const FLANGE_D: f64 = 0.107;
 
 /// Lower joint limits (radians).
-pub const Q_MIN: [f64; JOINTS] = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+pub const Q_MIN: [f64; JOINTS] = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
 /// Upper joint limits (radians).
 pub const Q_MAX: [f64; JOINTS] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
 /// Joint velocity limits (rad/s).
@@ -51,7 +53,15 @@ pub const START_APPROACH: [f64; 3] = [0.0, 0.0, -1.0];
 /// The start pose's flange x axis (the paddle's normal, towards the ball), world.
 pub const START_NORMAL: [f64; 3] = [0.0, 1.0, 0.0];
 /// The seed of the start-pose IK solve: arm turned towards +y, elbow up, wrist down.
-pub const IK_SEED: [f64; JOINTS] = [1.5708, 0.3, 0.0, -2.2, 0.0, 2.5, 0.7854];
+pub const IK_SEED: [f64; JOINTS] = [
+    std::f64::consts::FRAC_PI_2,
+    0.3,
+    0.0,
+    -2.2,
+    0.0,
+    2.5,
+    std::f64::consts::FRAC_PI_4,
+];
 /// The pinned start configuration: the output of `solve_start_ik(&START_TARGET, IK_SEED)`.
 /// Flange at (0, 0.5, 0.01) pointing down, paddle normal along +y; the wrist centre is
 /// at about (0.024, 0.415, 0.117) and the elbow at about (0.03, 0.29, 0.49).
@@ -190,9 +200,7 @@ pub fn link_frames(q: &[f64; JOINTS]) -> [Frame; JOINTS + 1] {
     let mut frames = [Frame::IDENTITY; JOINTS + 1];
     let mut current = Frame::IDENTITY;
     for i in 0..JOINTS {
-        current = current
-            .then(&joint_offset(i))
-            .then(&Frame::rot_z(q[i]));
+        current = current.then(&joint_offset(i)).then(&Frame::rot_z(q[i]));
         frames[i] = current;
     }
     frames[JOINTS] = current.then(&Frame::translation(0.0, 0.0, FLANGE_D));
@@ -250,8 +258,9 @@ fn solve_linear<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option
         b.swap(col, pivot);
         for row in col + 1..N {
             let f = a[row][col] / a[col][col];
-            for k in col..N {
-                a[row][k] -= f * a[col][k];
+            let pivot_row = a[col];
+            for (k, v) in a[row].iter_mut().enumerate().skip(col) {
+                *v -= f * pivot_row[k];
             }
             b[row] -= f * b[col];
         }
@@ -371,7 +380,10 @@ mod tests {
     fn pinned_start_pose_is_the_ik_solution() {
         let solved = solve_start_ik(&START_TARGET, IK_SEED).expect("IK converges");
         for k in 0..JOINTS {
-            assert!((solved[k] - START_Q[k]).abs() < 1e-6, "joint {k}: {solved:?}");
+            assert!(
+                (solved[k] - START_Q[k]).abs() < 1e-6,
+                "joint {k}: {solved:?}"
+            );
             assert!(START_Q[k] > Q_MIN[k] + 0.1 && START_Q[k] < Q_MAX[k] - 0.1);
         }
         let f = flange(&START_Q);

@@ -248,18 +248,23 @@ impl Task for PandaStriker {
     }
 
     fn step(&mut self, action: &[f32]) -> StepOutcome {
-        let command: [f32; JOINTS] = if self.steps < ACTING_STEPS {
-            std::array::from_fn(|k| action[k].clamp(-1.0, 1.0) * VELOCITY_LIMIT[k] as f32)
+        if self.steps < ACTING_STEPS {
+            let command: [f32; JOINTS] =
+                std::array::from_fn(|k| action[k].clamp(-1.0, 1.0) * VELOCITY_LIMIT[k] as f32);
+            self.arm.command(&mut self.world, &command);
         } else {
-            [0.0; JOINTS]
-        };
-        self.arm.command(&mut self.world, &command);
+            self.arm.freeze(&mut self.world);
+        }
         self.world.step();
         self.steps += 1;
         self.record_wall_contacts();
 
         let ball = &self.world.bodies[self.ball];
-        let arm_ok = self.arm.positions(&self.world).iter().all(|q| q.is_finite());
+        let arm_ok = self
+            .arm
+            .positions(&self.world)
+            .iter()
+            .all(|q| q.is_finite());
         if !ball.translation().is_finite() || !ball.linvel().is_finite() || !arm_ok {
             return StepOutcome::Diverged;
         }
