@@ -302,6 +302,26 @@ fn a_still_arm_ends_the_episode_when_acting_stops() {
 }
 
 #[test]
+fn the_arm_holds_still_after_the_acting_phase() {
+    let spec = spec();
+    let params = lcg_params(spec.param_count(), 0);
+    let (evaluation, trace) = poms_envs::rollout_traced(&spec, &params, 0);
+    assert!(evaluation.steps > 150, "{evaluation:?}");
+    // trace[i] is the state after step i: [ee x, ee y, ball x, ball y].
+    assert_ne!(trace[1][..2], trace[100][..2], "the arm moves while acting");
+    for points in &trace[100..] {
+        let moved = (points[0] - trace[100][0]).hypot(points[1] - trace[100][1]);
+        assert!(moved < 1e-6, "the arm holds still: moved {moved} m");
+    }
+    let last = &trace[trace.len() - 1];
+    assert_ne!(
+        last[2..],
+        trace[100][2..],
+        "the ball keeps rolling after step 100"
+    );
+}
+
+#[test]
 fn non_finite_or_misshapen_parameters_are_invalid_input() {
     let spec = spec();
     let mut params = lcg_params(spec.param_count(), 1);

@@ -11,14 +11,15 @@
 //!   writes the seven commanded joint velocities into the multibody's generalized
 //!   velocities and rapier integrates the joint coordinates and runs forward kinematics.
 //!   This tracks the command exactly. Velocity motors on dynamic joints were measured to
-//!   lag badly (see the report in `mod.rs`), and rapier panics when a kinematic joint also
-//!   carries a motor, so there are no motors. The arm is then infinitely strong against
-//!   the ball: the ball is a dynamic body and its contacts with the paddle and links are
-//!   solved by rapier as contacts with moving bodies of infinite mass, which is how a
-//!   position-controlled industrial arm behaves against a 65 g ball.
-//! - rapier does not enforce joint limits on kinematic degrees of freedom, so the arm
-//!   enforces Franka's limits itself, exactly: the commanded velocity is clipped so that
-//!   one step never carries a joint past its limit, i.e. the joint stops at the limit.
+//!   lag and sag (figures in the [`super`] module docs), and rapier panics when a
+//!   kinematic joint also carries a motor, so there are no motors. The arm is then
+//!   infinitely strong against the ball: the ball is a dynamic body and its contacts
+//!   with the paddle and links are solved by rapier as contacts with moving bodies of
+//!   infinite mass, which is how a position-controlled arm behaves against a 52 g ball.
+//! - rapier never changes a kinematic joint's velocity, so a rapier limit constraint
+//!   could not stop it; the limits are not given to rapier and the arm enforces
+//!   Franka's limits itself, exactly: the commanded velocity is clipped so that one step
+//!   never carries a joint past its limit, i.e. the joint stops at the limit.
 //! - Collision groups: the arm touches only the ball. Links never collide with each
 //!   other, the table or the walls, so nothing can jam the arm (with kinematic joints
 //!   such contacts would not move it anyway, only cost time).
