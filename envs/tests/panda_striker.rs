@@ -378,7 +378,7 @@ fn golden_descriptor() {
 
 /// Steps and descriptor bits: class 15 (walls 3 then 1: far, then right),
 /// x ≈ 0.4465, y ≈ 0.9499.
-const GOLDEN: (u32, [u32; 3]) = (705, [0x41700000, 0x3EE49F55, 0x3F732D1E]);
+const GOLDEN: (u32, [u32; 3]) = (705, [0x41700000, 0x3EE49F4F, 0x3F732D4C]);
 
 #[test]
 fn random_policies_spread_over_every_descriptor_axis() {

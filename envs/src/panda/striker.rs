@@ -49,8 +49,10 @@ const BALL_ANGULAR_DAMPING: f32 = 0.3;
 pub const X_RANGE: (f32, f32) = (-0.46, 0.46);
 /// See [`X_RANGE`].
 pub const Y_RANGE: (f32, f32) = (0.32, 1.41);
-const WALL_HALF_THICKNESS: f32 = 0.02;
-const WALL_HALF_HEIGHT: f32 = 0.04;
+const WALL_HALF_THICKNESS: f32 = 0.05;
+/// Walls 30 cm tall: the arm passes through them (it collides only with the ball), and a
+/// ball scooped up by the paddle stays in the tray.
+const WALL_HALF_HEIGHT: f32 = 0.15;
 const WALL_RESTITUTION: f32 = 0.8;
 const TABLE_FRICTION: f32 = 0.5;
 
@@ -169,6 +171,9 @@ impl PandaStriker {
                 .translation(Vector::new(BALL_START.0, BALL_START.1, BALL_RADIUS))
                 .linear_damping(BALL_LINEAR_DAMPING)
                 .angular_damping(BALL_ANGULAR_DAMPING)
+                // A hard strike sends the ball at up to ~3.7 m/s, 6 cm per step: CCD keeps
+                // it from tunnelling through a wall.
+                .ccd_enabled(true)
                 .can_sleep(false),
             ColliderBuilder::ball(BALL_RADIUS)
                 .density(BALL_DENSITY)
