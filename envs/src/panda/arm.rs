@@ -174,8 +174,8 @@ impl Arm {
     }
 
     /// Sets the joint coordinates to `q` and the velocities to zero, and moves the link
-    /// bodies there.
-    pub fn set_configuration(&mut self, world: &mut PhysicsWorld, q: &[f64; JOINTS]) {
+    /// bodies there (at construction, before any step).
+    fn set_configuration(&mut self, world: &mut PhysicsWorld, q: &[f64; JOINTS]) {
         let Some(multibody) = Self::multibody_mut(&mut world.multibody_joints, self.links[0])
         else {
             return;

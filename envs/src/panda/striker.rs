@@ -5,8 +5,17 @@
 //! Layout (metres, world z up, arm base at the origin on the table top z = 0): the ball
 //! starts at (0, 0.55) resting on the table, the flange 5 cm behind it at
 //! (0, 0.5, 0.01). The tray's walls enclose ball centres x ∈ [-0.46, 0.46],
-//! y ∈ [0.32, 1.41]: their inner faces stand one ball radius further out. The table top
-//! extends well beyond the tray so a ball that jumps a wall still rolls to rest.
+//! y ∈ [0.32, 1.41]: their inner faces stand one ball radius further out. Walls are 30 cm
+//! tall (a ball scooped up by the paddle stays in), the ball has CCD, and the table top
+//! extends well beyond the tray all the same. The arm collides with the ball only.
+//!
+//! Observation (24): joint positions q1..q7 (rad), joint velocities (rad/s), flange
+//! position (m), flange orientation as intrinsic XYZ Euler angles (glam's
+//! `EulerRot::XYZ`, rad; at the start (π, 0, -π/2), so the first angle sits at the ±π
+//! wrap), ball x, y (m) and vx, vy (m/s).
+//!
+//! Descriptor (raw, binned by the archive): wall-contact class (17, shared with
+//! 2D-Striker: 0 left -x, 1 right +x, 2 near -y, 3 far +y), ball x and y at the end.
 //!
 //! The episode ends as in 2D-Striker: once the ball has moved and its planar speed falls
 //! below [`STOP_SPEED`], or when it never moved by the end of the acting phase, or at
