@@ -10,6 +10,7 @@ use poms_proto::v1;
 pub fn env_to_wire(kind: EnvKind) -> v1::Env {
     match kind {
         EnvKind::Striker2d => v1::Env::Striker2d,
+        EnvKind::PandaStriker => v1::Env::PandaStriker,
     }
 }
 
@@ -17,6 +18,7 @@ pub fn env_to_wire(kind: EnvKind) -> v1::Env {
 pub fn env_from_wire(value: i32) -> Option<EnvKind> {
     match v1::Env::try_from(value).ok()? {
         v1::Env::Striker2d => Some(EnvKind::Striker2d),
+        v1::Env::PandaStriker => Some(EnvKind::PandaStriker),
         _ => None,
     }
 }
