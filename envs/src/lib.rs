@@ -13,6 +13,7 @@
 //! - Every task is a real rapier simulation stepped through the same episode loop
 //!   ([`rollout`]), so the master and the worker cannot disagree on rules.
 
+pub mod bipedal;
 pub mod policy;
 mod rollout;
 mod spec;

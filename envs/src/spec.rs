@@ -3,6 +3,7 @@
 use std::fmt;
 use std::str::FromStr;
 
+use crate::bipedal::{kicker, walker};
 use crate::policy::PolicyShape;
 use crate::striker2d;
 use crate::task::Task;
@@ -13,16 +14,26 @@ use crate::task::Task;
 pub enum EnvKind {
     /// 2D air-hockey striker (rapier2d).
     Striker2d,
+    /// gym's BipedalWalker-v3 body on seeded terrain (rapier2d).
+    BipedalWalker,
+    /// The bipedal walker kicking a ball on flat ground (rapier2d).
+    BipedalKicker,
 }
 
 impl EnvKind {
     /// Every environment, in a stable order.
-    pub const ALL: &'static [EnvKind] = &[EnvKind::Striker2d];
+    pub const ALL: &'static [EnvKind] = &[
+        EnvKind::Striker2d,
+        EnvKind::BipedalWalker,
+        EnvKind::BipedalKicker,
+    ];
 
     /// The name used on the command line and in specs.
     pub fn name(self) -> &'static str {
         match self {
             EnvKind::Striker2d => "striker2d",
+            EnvKind::BipedalWalker => "bipedal-walker",
+            EnvKind::BipedalKicker => "bipedal-kicker",
         }
     }
 
@@ -30,6 +41,8 @@ impl EnvKind {
     pub fn spec(self) -> EnvSpec {
         match self {
             EnvKind::Striker2d => striker2d::spec(),
+            EnvKind::BipedalWalker => walker::spec(),
+            EnvKind::BipedalKicker => kicker::spec(),
         }
     }
 }
@@ -141,6 +154,8 @@ impl EnvSpec {
                 let _ = seed; // 2D-Striker has no randomness.
                 Box::new(striker2d::Striker2d::new())
             }
+            EnvKind::BipedalWalker => Box::new(walker::BipedalWalker::new(seed)),
+            EnvKind::BipedalKicker => Box::new(kicker::BipedalKicker::new()),
         }
     }
 }

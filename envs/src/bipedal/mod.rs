@@ -1,0 +1,72 @@
+//! Bipedal-Walker and Bipedal-Kicker: gym's BipedalWalker-v3 (non-hardcore) body ported
+//! to rapier2d.
+//!
+//! Units are gym's Box2D world units (pixels / [`SCALE`]); one physics step is
+//! 1 / [`FPS`] s with gravity [`GRAVITY`]. The walker (hull, two legs of two links, four
+//! revolute velocity motors) is built once in [`walker_body`] and shared by both tasks:
+//! - [`walker`]: the walker on seeded "grass" terrain, starting mid-terrain so it can go
+//!   either way; descriptor = mean hull height, final hull x, lower-leg contact fractions.
+//! - [`kicker`]: the walker on flat terrain with a ball in front of it; it acts for 100
+//!   steps; descriptor = where the ball came to rest and how high it flew.
+//!
+//! Decisions that differ from gym (and why):
+//! - Gym spawns the legs with their hip anchor half a leg off the hull anchor and the
+//!   knee outside its limit, and lets Box2D snap them together. Here the legs are placed
+//!   consistently (hip on the hull anchor, knee at its nearest limit, −0.1 rad) with the
+//!   feet 5 cm above the ground, so rapier starts from a valid joint state.
+//! - Box2D mixes friction by geometric mean and restitution by max; every collider here
+//!   asks rapier for the same rules. Gym leaves the legs' friction at Box2D's default 0.2.
+//! - Box2D's motor is a hard velocity constraint capped by the max torque; rapier's is a
+//!   soft one, made stiff with a large damping factor and the same torque cap.
+//! - Gym applies its random start force for one step (Box2D clears forces after a step);
+//!   here the same force is applied during the first step, then cleared.
+//! - The terrain is one rapier heightfield (gym uses 199 edge fixtures, the same
+//!   segments); lidar rays are cast against that shape only, as gym's callback ignores
+//!   non-terrain fixtures.
+
+pub mod kicker;
+mod lidar;
+mod terrain;
+pub mod walker;
+mod walker_body;
+
+/// Physics steps per second.
+pub const FPS: f32 = 50.0;
+/// Gym's pixels per world unit; every gym length below is divided by it.
+pub const SCALE: f32 = 30.0;
+/// Gravity, world units/s² (downwards).
+pub const GRAVITY: f32 = -10.0;
+/// Hard limit on episode length, in steps (both tasks).
+pub const MAX_STEPS: u32 = 500;
+/// Horizontal spacing of terrain vertices, world units.
+pub const TERRAIN_STEP: f32 = 14.0 / SCALE;
+/// Number of terrain vertices.
+pub const TERRAIN_LENGTH: usize = 200;
+/// Mean terrain height, world units: gym's viewport height (400 px) / SCALE / 4.
+pub const TERRAIN_HEIGHT: f32 = 400.0 / SCALE / 4.0;
+/// x of the last terrain vertex, world units.
+pub const TERRAIN_END: f32 = (TERRAIN_LENGTH - 1) as f32 * TERRAIN_STEP;
+
+/// The sign of `v` as numpy has it: 0 for 0 (Rust's `signum` gives ±1).
+fn sign(v: f32) -> f32 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// rapier solver substeps per physics step (rapier's default is 4; 2 keeps the joints
+/// tight at this step size and runs ~25% faster).
+const SOLVER_ITERATIONS: usize = 2;
+
+/// Sets the step, gravity and solver budget shared by both tasks.
+fn configure(world: &mut rapier2d::prelude::PhysicsWorld) {
+    world.gravity = rapier2d::prelude::Vector::new(0.0, GRAVITY);
+    world.integration_parameters.dt = 1.0 / FPS;
+    world.integration_parameters.num_solver_iterations = SOLVER_ITERATIONS;
+    // No CCD: at these speeds a body moves well under a leg's width per step.
+    world.integration_parameters.max_ccd_substeps = 0;
+}

@@ -1,0 +1,183 @@
+//! Bipedal-Kicker: pinned sizes, a golden descriptor, determinism, and physics a fake
+//! could not pass.
+
+use std::collections::BTreeSet;
+
+use poms_envs::bipedal::kicker::{BALL_START_X, BALL_START_Y};
+use poms_envs::{EnvKind, Status, rollout, rollout_traced};
+
+const KIND: EnvKind = EnvKind::BipedalKicker;
+
+/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams).
+fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
+    (0..n)
+        .map(|_| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// A policy whose action is the constant `bias` (all weights zero).
+fn constant_action(bias: [f32; 4]) -> Vec<f32> {
+    let mut params = vec![0.0; KIND.spec().param_count()];
+    let n = params.len();
+    params[n - 4..].copy_from_slice(&bias);
+    params
+}
+
+#[test]
+fn sizes_are_pinned() {
+    let spec = KIND.spec();
+    assert_eq!(spec.param_count(), 2180);
+    assert_eq!(spec.cell_count(), 200 * 50);
+    assert_eq!(
+        (spec.obs_dim, spec.action_dim, spec.max_steps),
+        (30, 4, 500)
+    );
+    assert_eq!(KIND.name(), "bipedal-kicker");
+    assert_eq!("bipedal-kicker".parse::<EnvKind>(), Ok(KIND));
+    let [x, y] = spec.grid else {
+        panic!("two axes");
+    };
+    assert_eq!(
+        (x.low, x.high, x.bins),
+        (f64::from(BALL_START_X), f64::from(BALL_START_X) + 20.0, 200)
+    );
+    assert_eq!((y.low, y.high, y.bins), (4.0, 7.0, 50));
+}
+
+/// Golden test: fixed pseudo-random parameters must keep landing on the same descriptor.
+/// If this fails, the physics or the policy changed: every stored archive is affected.
+#[test]
+fn golden_descriptor() {
+    let spec = KIND.spec();
+    let evaluation = rollout(&spec, &lcg_params(spec.param_count(), GOLDEN_SALT), 0);
+    assert_eq!(evaluation.status, Status::Ok);
+    let bits: Vec<u32> = evaluation.descriptor.iter().map(|d| d.to_bits()).collect();
+    assert_eq!(
+        (evaluation.steps, bits),
+        (GOLDEN.0, GOLDEN.1.to_vec()),
+        "steps {} descriptor {:?}",
+        evaluation.steps,
+        evaluation.descriptor
+    );
+}
+
+/// Salt 24 is the first of this stream whose walker kicks the ball far and lifts it.
+const GOLDEN_SALT: u64 = 24;
+/// Steps and descriptor bits: final ball x ≈ 59.809 (started at 46.667), max ball y ≈
+/// 4.176 (started at 3.687).
+const GOLDEN: (u32, [u32; 2]) = (494, [0x426F3C77, 0x40859F04]);
+
+#[test]
+fn the_same_call_twice_is_bit_identical_and_the_seed_is_ignored() {
+    let spec = KIND.spec();
+    let params = lcg_params(spec.param_count(), 2);
+    let (first, first_trace) = rollout_traced(&spec, &params, 11);
+    let (again, again_trace) = rollout_traced(&spec, &params, 11);
+    let other_seed = rollout(&spec, &params, 12);
+    assert_eq!(first, again);
+    assert_eq!(first, other_seed, "the kicker has no randomness");
+    let bits =
+        |t: &Vec<Vec<f32>>| -> Vec<u32> { t.iter().flatten().map(|v| v.to_bits()).collect() };
+    assert_eq!(bits(&first_trace), bits(&again_trace));
+}
+
+#[test]
+fn a_lunging_walker_kicks_the_ball_forward_and_up() {
+    let spec = KIND.spec();
+    // Hips forward, knees bent: the walker topples forward onto the ball.
+    let (evaluation, trace) = rollout_traced(&spec, &constant_action(KICK), 0);
+    assert_eq!(evaluation.status, Status::Ok);
+    let [final_x, max_y] = evaluation.descriptor[..] else {
+        panic!("two descriptor values, got {:?}", evaluation.descriptor);
+    };
+    assert!(
+        final_x > BALL_START_X + 5.0,
+        "ball x {BALL_START_X} -> {final_x}"
+    );
+    assert!(
+        max_y > BALL_START_Y + 0.1,
+        "ball max y {max_y} from {BALL_START_Y}"
+    );
+    // The episode ended because the ball came to rest, not at the step limit.
+    assert!(evaluation.steps < 500, "steps {}", evaluation.steps);
+    let last = &trace[trace.len() - 1];
+    assert_eq!(last[10], final_x, "the descriptor is the ball's final x");
+}
+
+const KICK: [f32; 4] = [0.5, -1.0, 0.5, -1.0];
+
+#[test]
+fn a_walker_without_torque_leaves_the_ball_where_it_lies() {
+    let spec = KIND.spec();
+    let evaluation = rollout(&spec, &vec![0.0; spec.param_count()], 0);
+    assert_eq!(evaluation.status, Status::Ok);
+    // The ball never starts moving, so the episode runs to the limit.
+    assert_eq!(evaluation.steps, 500);
+    let [final_x, max_y] = evaluation.descriptor[..] else {
+        panic!("two descriptor values, got {:?}", evaluation.descriptor);
+    };
+    assert!((final_x - BALL_START_X).abs() < 0.05, "ball x {final_x}");
+    assert_eq!(max_y, BALL_START_Y, "dropped from its highest point");
+}
+
+#[test]
+fn random_policies_spread_over_every_descriptor_axis() {
+    let spec = KIND.spec();
+    let mut bins: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); spec.grid.len()];
+    let mut cells = BTreeSet::new();
+    for salt in 0..POLICIES {
+        let evaluation = rollout(&spec, &lcg_params(spec.param_count(), 1000 + salt), 0);
+        assert_eq!(evaluation.status, Status::Ok);
+        let cell: Vec<usize> = spec
+            .grid
+            .iter()
+            .zip(&evaluation.descriptor)
+            .map(|(axis, v)| axis.bin(*v).expect("finite descriptor"))
+            .collect();
+        for (set, bin) in bins.iter_mut().zip(&cell) {
+            set.insert(*bin);
+        }
+        cells.insert(cell);
+    }
+    let counts: Vec<usize> = bins.iter().map(BTreeSet::len).collect();
+    eprintln!(
+        "{POLICIES} policies: {} cells, distinct bins per axis {counts:?}",
+        cells.len()
+    );
+    for (axis, count) in spec.grid.iter().zip(&counts) {
+        assert!(*count >= MIN_BINS, "axis {} fills {count} bins", axis.name);
+    }
+    assert!(cells.len() >= 20, "{} cells", cells.len());
+}
+
+const POLICIES: u64 = 400;
+const MIN_BINS: usize = 3;
+
+#[test]
+fn non_finite_or_misshapen_parameters_are_invalid_input() {
+    let spec = KIND.spec();
+    let mut params = lcg_params(spec.param_count(), 5);
+    params[100] = f32::NAN;
+    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
+    params[100] = f32::INFINITY;
+    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
+    assert_eq!(rollout(&spec, &params[1..], 0).status, Status::InvalidInput);
+}
+
+#[test]
+fn huge_parameters_never_panic() {
+    let spec = KIND.spec();
+    for pattern in 0..3u32 {
+        let params: Vec<f32> = (0..spec.param_count() as u32)
+            .map(|i| if (i + pattern) % 3 == 0 { 3e38 } else { -3e38 })
+            .collect();
+        let evaluation = rollout(&spec, &params, 0);
+        assert!(matches!(evaluation.status, Status::Ok | Status::Diverged));
+    }
+}

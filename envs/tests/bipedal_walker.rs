@@ -1,0 +1,167 @@
+//! Bipedal-Walker: pinned sizes, a golden descriptor, determinism, and physics a fake
+//! could not pass.
+
+use std::collections::BTreeSet;
+
+use poms_envs::bipedal::walker::BipedalWalker;
+use poms_envs::{EnvKind, Status, Task, rollout, rollout_traced};
+
+const KIND: EnvKind = EnvKind::BipedalWalker;
+
+/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams).
+fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
+    (0..n)
+        .map(|_| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn sizes_are_pinned() {
+    let spec = KIND.spec();
+    assert_eq!(spec.param_count(), 2052);
+    assert_eq!(spec.cell_count(), 5 * 100 * 10 * 10);
+    assert_eq!(spec.cell_count(), 50_000);
+    assert_eq!(
+        (spec.obs_dim, spec.action_dim, spec.max_steps),
+        (26, 4, 500)
+    );
+    assert_eq!(KIND.name(), "bipedal-walker");
+    assert_eq!("bipedal-walker".parse::<EnvKind>(), Ok(KIND));
+}
+
+/// Golden test: fixed pseudo-random parameters must keep landing on the same descriptor.
+/// If this fails, the physics, the terrain or the policy changed: every stored archive is
+/// affected.
+#[test]
+fn golden_descriptor() {
+    let spec = KIND.spec();
+    let evaluation = rollout(
+        &spec,
+        &lcg_params(spec.param_count(), GOLDEN_SALT),
+        GOLDEN_SEED,
+    );
+    assert_eq!(evaluation.status, Status::Ok);
+    let bits: Vec<u32> = evaluation.descriptor.iter().map(|d| d.to_bits()).collect();
+    assert_eq!(
+        (evaluation.steps, bits),
+        (GOLDEN.0, GOLDEN.1.to_vec()),
+        "steps {} descriptor {:?}",
+        evaluation.steps,
+        evaluation.descriptor
+    );
+}
+
+/// Salt 23 is an early one of this stream whose walker steps forward a few steps before
+/// it falls.
+const GOLDEN_SALT: u64 = 23;
+const GOLDEN_SEED: u64 = 7;
+/// Steps and descriptor bits: mean hull y ≈ 5.185, final hull x ≈ 49.732 (started at
+/// 46.667), leg contact fractions ≈ 0.194 and 0.670.
+const GOLDEN: (u32, [u32; 4]) = (103, [0x40A5EDD6, 0x4246EDD0, 0x3E46D5BF, 0x3F2B7EC2]);
+
+#[test]
+fn the_same_call_twice_is_bit_identical() {
+    let spec = KIND.spec();
+    let params = lcg_params(spec.param_count(), 2);
+    let (first, first_trace) = rollout_traced(&spec, &params, 11);
+    let (again, again_trace) = rollout_traced(&spec, &params, 11);
+    assert_eq!(first, again);
+    let bits =
+        |t: &Vec<Vec<f32>>| -> Vec<u32> { t.iter().flatten().map(|v| v.to_bits()).collect() };
+    assert_eq!(bits(&first_trace), bits(&again_trace));
+}
+
+#[test]
+fn the_seed_picks_the_terrain() {
+    let observe = |seed: u64| {
+        let mut observation = [0.0f32; 26];
+        BipedalWalker::new(seed).observe(&mut observation);
+        observation
+    };
+    let (a, a_again, b) = (observe(3), observe(3), observe(4));
+    assert_eq!(a, a_again);
+    // The walker stands on the terrain, so its start height and its lidar differ.
+    assert_ne!(a[25], b[25], "hull start y");
+    assert_ne!(a[14..24], b[14..24], "lidar");
+    // The lidar sees ground: the straight-down ray hits within its range.
+    assert!(a[14] > 0.0 && a[14] < 1.0, "down ray fraction {}", a[14]);
+}
+
+#[test]
+fn a_walker_without_torque_collapses_and_the_episode_ends_early() {
+    let spec = KIND.spec();
+    let (evaluation, trace) = rollout_traced(&spec, &vec![0.0; spec.param_count()], 0);
+    assert_eq!(evaluation.status, Status::Ok);
+    assert!(evaluation.steps < 500, "steps {}", evaluation.steps);
+    let (start_y, end_y) = (trace[0][1], trace[trace.len() - 1][1]);
+    // The hull (half-height 0.3) drops from standing (~5.9) to lying on the ground (~3.6).
+    assert!(end_y < start_y - 1.5, "hull y {start_y} -> {end_y}");
+    let [mean_y, _, left, right] = evaluation.descriptor[..] else {
+        panic!("four descriptor values, got {:?}", evaluation.descriptor);
+    };
+    assert!(mean_y < start_y, "mean hull y {mean_y}");
+    // It falls on its feet first: both lower legs touch the ground for part of the time.
+    assert!(left > 0.0 && right > 0.0, "contacts {left} {right}");
+}
+
+#[test]
+fn random_policies_spread_over_every_descriptor_axis() {
+    let spec = KIND.spec();
+    let mut bins: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); spec.grid.len()];
+    let mut cells = BTreeSet::new();
+    for salt in 0..POLICIES {
+        let evaluation = rollout(&spec, &lcg_params(spec.param_count(), 1000 + salt), 0);
+        assert_eq!(evaluation.status, Status::Ok);
+        let cell: Vec<usize> = spec
+            .grid
+            .iter()
+            .zip(&evaluation.descriptor)
+            .map(|(axis, v)| axis.bin(*v).expect("finite descriptor"))
+            .collect();
+        for (set, bin) in bins.iter_mut().zip(&cell) {
+            set.insert(*bin);
+        }
+        cells.insert(cell);
+    }
+    let counts: Vec<usize> = bins.iter().map(BTreeSet::len).collect();
+    eprintln!(
+        "{POLICIES} policies: {} cells, distinct bins per axis {counts:?}",
+        cells.len()
+    );
+    for (axis, count) in spec.grid.iter().zip(&counts) {
+        assert!(*count >= MIN_BINS, "axis {} fills {count} bins", axis.name);
+    }
+    assert!(cells.len() >= 50, "{} cells", cells.len());
+}
+
+const POLICIES: u64 = 400;
+const MIN_BINS: usize = 3;
+
+#[test]
+fn non_finite_or_misshapen_parameters_are_invalid_input() {
+    let spec = KIND.spec();
+    let mut params = lcg_params(spec.param_count(), 5);
+    params[100] = f32::NAN;
+    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
+    params[100] = f32::NEG_INFINITY;
+    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
+    assert_eq!(rollout(&spec, &params[1..], 0).status, Status::InvalidInput);
+}
+
+#[test]
+fn huge_parameters_never_panic() {
+    let spec = KIND.spec();
+    for pattern in 0..3u32 {
+        let params: Vec<f32> = (0..spec.param_count() as u32)
+            .map(|i| if (i + pattern) % 3 == 0 { 3e38 } else { -3e38 })
+            .collect();
+        let evaluation = rollout(&spec, &params, 0);
+        assert!(matches!(evaluation.status, Status::Ok | Status::Diverged));
+    }
+}
