@@ -67,11 +67,11 @@ fn golden_descriptor() {
     );
 }
 
-/// Salt 24 is the first of this stream whose walker kicks the ball far and lifts it.
-const GOLDEN_SALT: u64 = 24;
-/// Steps and descriptor bits: final ball x ≈ 59.809 (started at 46.667), max ball y ≈
-/// 4.176 (started at 3.687).
-const GOLDEN: (u32, [u32; 2]) = (494, [0x426F3C77, 0x40859F04]);
+/// Salt 25 is the first of this stream whose walker kicks the ball far and lifts it.
+const GOLDEN_SALT: u64 = 25;
+/// Steps and descriptor bits: final ball x ≈ 57.601 (started at 46.667), max ball y ≈
+/// 4.047 (started at 3.687).
+const GOLDEN: (u32, [u32; 2]) = (374, [0x426667DC, 0x40817D18]);
 
 #[test]
 fn the_same_call_twice_is_bit_identical_and_the_seed_is_ignored() {
@@ -113,17 +113,24 @@ fn a_lunging_walker_kicks_the_ball_forward_and_up() {
 const KICK: [f32; 4] = [0.5, -1.0, 0.5, -1.0];
 
 #[test]
-fn a_walker_without_torque_leaves_the_ball_where_it_lies() {
+fn a_walker_that_topples_backwards_leaves_the_ball_where_it_lies() {
     let spec = KIND.spec();
-    let evaluation = rollout(&spec, &vec![0.0; spec.param_count()], 0);
+    // All motors forward at full torque: the walker folds and falls on its back.
+    let (evaluation, trace) = rollout_traced(&spec, &constant_action([1.0; 4]), 0);
     assert_eq!(evaluation.status, Status::Ok);
-    // The ball never starts moving, so the episode runs to the limit.
+    let (hull_start, hull_end) = (trace[0][0], trace[trace.len() - 1][0]);
+    assert!(
+        hull_end < hull_start - 0.5,
+        "hull x {hull_start} -> {hull_end}"
+    );
+    // The ball never starts moving, so the episode runs to the limit and the ball rests
+    // where it was dropped, never higher than its drop point.
     assert_eq!(evaluation.steps, 500);
     let [final_x, max_y] = evaluation.descriptor[..] else {
         panic!("two descriptor values, got {:?}", evaluation.descriptor);
     };
     assert!((final_x - BALL_START_X).abs() < 0.05, "ball x {final_x}");
-    assert_eq!(max_y, BALL_START_Y, "dropped from its highest point");
+    assert_eq!(max_y, BALL_START_Y);
 }
 
 #[test]

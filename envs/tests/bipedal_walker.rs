@@ -57,13 +57,12 @@ fn golden_descriptor() {
     );
 }
 
-/// Salt 23 is an early one of this stream whose walker steps forward a few steps before
-/// it falls.
+/// Salt 23 is an early one of this stream whose walker steps forward before it falls.
 const GOLDEN_SALT: u64 = 23;
 const GOLDEN_SEED: u64 = 7;
-/// Steps and descriptor bits: mean hull y ≈ 5.185, final hull x ≈ 49.732 (started at
-/// 46.667), leg contact fractions ≈ 0.194 and 0.670.
-const GOLDEN: (u32, [u32; 4]) = (103, [0x40A5EDD6, 0x4246EDD0, 0x3E46D5BF, 0x3F2B7EC2]);
+/// Steps and descriptor bits: mean hull y ≈ 5.417, final hull x ≈ 48.520 (started at
+/// 46.667), leg contact fractions ≈ 0.133 and 0.628.
+const GOLDEN: (u32, [u32; 4]) = (113, [0x40AD5AAC, 0x424214EC, 0x3E07EDE0, 0x3F20D97D]);
 
 #[test]
 fn the_same_call_twice_is_bit_identical() {

@@ -58,15 +58,20 @@ fn sign(v: f32) -> f32 {
     }
 }
 
-/// rapier solver substeps per physics step (rapier's default is 4; 2 keeps the joints
-/// tight at this step size and runs ~25% faster).
-const SOLVER_ITERATIONS: usize = 2;
+/// rapier solver substeps per physics step (rapier's default is 4). One substep with
+/// several velocity iterations is Box2D's scheme (gym runs 180): it makes the torque-capped
+/// motors reach ~95% of their target speed on the swinging legs within a step, where
+/// rapier's default of 4 substeps × 1 iteration reaches ~87% at 1.3× the cost.
+const SOLVER_ITERATIONS: usize = 1;
+/// Velocity (PGS) iterations per substep (rapier's default is 1).
+const PGS_ITERATIONS: usize = 8;
 
 /// Sets the step, gravity and solver budget shared by both tasks.
 fn configure(world: &mut rapier2d::prelude::PhysicsWorld) {
     world.gravity = rapier2d::prelude::Vector::new(0.0, GRAVITY);
     world.integration_parameters.dt = 1.0 / FPS;
     world.integration_parameters.num_solver_iterations = SOLVER_ITERATIONS;
+    world.integration_parameters.num_internal_pgs_iterations = PGS_ITERATIONS;
     // No CCD: at these speeds a body moves well under a leg's width per step.
     world.integration_parameters.max_ccd_substeps = 0;
 }
