@@ -86,6 +86,9 @@ pub(crate) struct WalkerBody {
     lower_colliders: [ColliderHandle; 2],
     /// hip 0, knee 0, hip 1, knee 1 (the order of the action).
     joints: [ImpulseJointHandle; 4],
+    /// The (target speed, max torque) each motor was last given. Touching a joint makes
+    /// rapier rebuild its joint constraints, so unchanged settings are not written again.
+    motor_settings: [(f32, f32); 4],
     lidar: Lidar,
 }
 
@@ -193,6 +196,7 @@ impl WalkerBody {
             links,
             lower_colliders,
             joints,
+            motor_settings: [(0.0, 0.0); 4],
             lidar: Lidar::default(),
         }
     }
@@ -200,15 +204,20 @@ impl WalkerBody {
     /// Sets the four motors from an action in gym's order (hip 0, knee 0, hip 1, knee 1):
     /// each motor drives towards `speed × sign(a)` with at most `80 × clip(|a|, 0, 1)`
     /// N·m. An all-zero action leaves the joints free.
-    pub(crate) fn drive(&self, world: &mut PhysicsWorld, action: &[f32]) {
+    pub(crate) fn drive(&mut self, world: &mut PhysicsWorld, action: &[f32]) {
         for (j, (handle, a)) in self.joints.iter().zip(action).enumerate() {
             let speed = if j % 2 == 0 { SPEED_HIP } else { SPEED_KNEE };
             let a = a.clamp(-1.0, 1.0);
+            let setting = (speed * sign(a), MOTORS_TORQUE * a.abs());
+            if setting == self.motor_settings[j] {
+                continue;
+            }
+            self.motor_settings[j] = setting;
             if let Some(joint) = world.impulse_joints.get_mut(*handle, true) {
                 joint
                     .data
-                    .set_motor_velocity(JointAxis::AngX, speed * sign(a), MOTOR_DAMPING)
-                    .set_motor_max_force(JointAxis::AngX, MOTORS_TORQUE * a.abs());
+                    .set_motor_velocity(JointAxis::AngX, setting.0, MOTOR_DAMPING)
+                    .set_motor_max_force(JointAxis::AngX, setting.1);
             }
         }
     }
