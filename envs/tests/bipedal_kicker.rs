@@ -67,11 +67,11 @@ fn golden_descriptor() {
     );
 }
 
-/// Salt 25 is the first of this stream whose walker kicks the ball far and lifts it.
-const GOLDEN_SALT: u64 = 25;
-/// Steps and descriptor bits: final ball x ≈ 57.601 (started at 46.667), max ball y ≈
-/// 4.047 (started at 3.687).
-const GOLDEN: (u32, [u32; 2]) = (374, [0x426667DC, 0x40817D18]);
+/// Salt 10 is the first of this stream whose walker kicks the ball far and lifts it.
+const GOLDEN_SALT: u64 = 10;
+/// Steps and descriptor bits: final ball x ≈ 58.418 (started at 46.667), max ball y ≈
+/// 4.204 (started at 3.687).
+const GOLDEN: (u32, [u32; 2]) = (395, [0x4269AC25, 0x408687B6]);
 
 #[test]
 fn the_same_call_twice_is_bit_identical_and_the_seed_is_ignored() {

@@ -57,12 +57,13 @@ fn golden_descriptor() {
     );
 }
 
-/// Salt 23 is an early one of this stream whose walker steps forward before it falls.
-const GOLDEN_SALT: u64 = 23;
+/// Salt 27 is an early one of this stream whose walker stays up for 150 steps, both
+/// feet touching the ground part of the time.
+const GOLDEN_SALT: u64 = 27;
 const GOLDEN_SEED: u64 = 7;
-/// Steps and descriptor bits: mean hull y ≈ 5.417, final hull x ≈ 48.520 (started at
-/// 46.667), leg contact fractions ≈ 0.133 and 0.628.
-const GOLDEN: (u32, [u32; 4]) = (113, [0x40AD5AAC, 0x424214EC, 0x3E07EDE0, 0x3F20D97D]);
+/// Steps and descriptor bits: mean hull y ≈ 5.271, final hull x ≈ 47.860 (started at
+/// 46.667), leg contact fractions ≈ 0.340 and 0.281.
+const GOLDEN: (u32, [u32; 4]) = (153, [0x40A8A9BB, 0x423F70D1, 0x3EAE0359, 0x3E8FE53B]);
 
 #[test]
 fn the_same_call_twice_is_bit_identical() {
@@ -108,6 +109,43 @@ fn a_walker_without_torque_collapses_and_the_episode_ends_early() {
     // It falls on its feet first: both lower legs touch the ground for part of the time.
     assert!(left > 0.0 && right > 0.0, "contacts {left} {right}");
 }
+
+#[test]
+fn motors_reach_their_speed_and_joints_stay_within_limits() {
+    let mut walker = BipedalWalker::new(0);
+    let mut observation = [0.0f32; 26];
+    // Observation indices of (angle, speed / max speed) for hip 0, knee 0, hip 1, knee 1;
+    // knee angles are reported + 1.
+    let joints = [(4, 5, 0.0), (6, 7, 1.0), (9, 10, 0.0), (11, 12, 1.0)];
+    let limits = [(-0.8, 1.1), (-1.6, -0.1), (-0.8, 1.1), (-1.6, -0.1)];
+    let mut fastest = [0.0f32; 4];
+    for step in 0..40 {
+        // Swing every joint one way, then the other.
+        let sign = if step < 20 { 1.0 } else { -1.0 };
+        walker.step(&[sign, -sign, -sign, sign]);
+        walker.observe(&mut observation);
+        for (j, ((angle, speed, offset), (low, high))) in joints.iter().zip(limits).enumerate() {
+            let angle = observation[*angle] - offset;
+            // rapier (like Box2D) enables a limit once the joint reaches it, so a joint can
+            // overrun by up to one step's travel at full speed (6 rad/s / 50 = 0.12 rad).
+            assert!(
+                (low - LIMIT_OVERRUN..=high + LIMIT_OVERRUN).contains(&angle),
+                "step {step}: joint {j} at {angle} outside [{low}, {high}]"
+            );
+            fastest[j] = fastest[j].max(observation[*speed].abs());
+        }
+    }
+    // Each motor gets within 15% of its full speed (4 rad/s hips, 6 rad/s knees); a joint
+    // can briefly move faster when the body swings it or a limit pushes it back.
+    for (j, speed) in fastest.iter().enumerate() {
+        assert!(
+            (0.85..2.0).contains(speed),
+            "joint {j} peaks at {speed} of full speed"
+        );
+    }
+}
+
+const LIMIT_OVERRUN: f32 = 0.15;
 
 #[test]
 fn random_policies_spread_over_every_descriptor_axis() {

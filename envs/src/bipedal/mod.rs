@@ -58,13 +58,20 @@ fn sign(v: f32) -> f32 {
     }
 }
 
-/// rapier solver substeps per physics step (rapier's default is 4). One substep with
-/// several velocity iterations is Box2D's scheme (gym runs 180): it makes the torque-capped
-/// motors reach ~95% of their target speed on the swinging legs within a step, where
-/// rapier's default of 4 substeps × 1 iteration reaches ~87% at 1.3× the cost.
-const SOLVER_ITERATIONS: usize = 1;
-/// Velocity (PGS) iterations per substep (rapier's default is 1).
-const PGS_ITERATIONS: usize = 8;
+/// rapier solver substeps per physics step (rapier's default is 4), and velocity (PGS)
+/// iterations per substep (default 1). Gym's Box2D runs one step of 180 velocity
+/// iterations; rapier needs far fewer for the same picture, but too few let the hull's
+/// weight push a loaded knee past its limit. Measured over 60 random policies × 200 steps
+/// (mean / worst limit overrun, rad; motor speed reached within a step at full action;
+/// relative cost): 4×1 default 0.065 / 1.5, 0.87, 1.3; 1×8 0.052 / 1.06, 0.95, 1.0;
+/// 2×3 with the corrective-velocity cap below 0.0125 / 0.29, 0.90, 1.0; 4×8 0.003 /
+/// 0.09, –, 2+.
+const SOLVER_ITERATIONS: usize = 2;
+const PGS_ITERATIONS: usize = 3;
+/// rapier's cap on the velocity that corrects position errors (joint limits, contact
+/// penetration), in length units/s (rapier's default 3). Box2D corrects limits by up to
+/// 8° per position iteration; a cap of 3 left knees bent past their limit for many steps.
+const MAX_CORRECTIVE_VELOCITY: f32 = 20.0;
 
 /// Sets the step, gravity and solver budget shared by both tasks.
 fn configure(world: &mut rapier2d::prelude::PhysicsWorld) {
@@ -74,4 +81,7 @@ fn configure(world: &mut rapier2d::prelude::PhysicsWorld) {
     world.integration_parameters.num_internal_pgs_iterations = PGS_ITERATIONS;
     // No CCD: at these speeds a body moves well under a leg's width per step.
     world.integration_parameters.max_ccd_substeps = 0;
+    world
+        .integration_parameters
+        .normalized_max_corrective_velocity = MAX_CORRECTIVE_VELOCITY;
 }
