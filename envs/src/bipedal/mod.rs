@@ -3,14 +3,14 @@
 //!
 //! Units are gym's Box2D world units (pixels / [`SCALE`]); one physics step is
 //! 1 / [`FPS`] s with gravity [`GRAVITY`]. The walker (hull, two legs of two links, four
-//! revolute velocity motors) is built once in [`walker_body`] and shared by both tasks:
+//! revolute velocity motors) is built once in `walker_body` and shared by both tasks:
 //! - [`walker`]: the walker on seeded "grass" terrain, starting mid-terrain so it can go
 //!   either way; descriptor = mean hull height, final hull x, lower-leg contact fractions.
 //! - [`kicker`]: the walker on flat terrain with a ball in front of it; it acts for 100
 //!   steps; descriptor = where the ball came to rest and how high it flew.
 //!
 //! Decisions that differ from gym (and why):
-//! - Gym spawns the legs with their hip anchor half a leg off the hull anchor and the
+//! - Gym spawns the legs with their hip anchor about half a leg off the hull anchor and the
 //!   knee outside its limit, and lets Box2D snap them together. Here the legs are placed
 //!   consistently (hip on the hull anchor, knee at its nearest limit, −0.1 rad) with the
 //!   feet 5 cm above the ground, so rapier starts from a valid joint state.
@@ -21,8 +21,19 @@
 //! - Gym applies its random start force for one step (Box2D clears forces after a step);
 //!   here the same force is applied during the first step, then cleared.
 //! - The terrain is one rapier heightfield (gym uses 199 edge fixtures, the same
-//!   segments); lidar rays are cast against that shape only, as gym's callback ignores
-//!   non-terrain fixtures.
+//!   segments; 199 separate segment colliders measured 10% slower); lidar rays are cast
+//!   against that shape only, as gym's callback ignores non-terrain fixtures. The
+//!   straight-down ray leans forward by 1e-4 rad (see `lidar`).
+//! - The terrain generator is gym's, including its level start pad over the first 20
+//!   vertices; since the walker starts at vertex 100 it stands on random terrain.
+//! - Solver: gym's Box2D runs 180 velocity and 60 position iterations per step; here
+//!   rapier runs 2 substeps × 3 velocity iterations with a corrective-velocity cap of 20
+//!   (see the solver constants below for the measured trade-off) and no CCD. Joint limits
+//!   hold to ~0.01 rad on average but a heavily loaded knee can overrun by up to ~0.3 rad
+//!   for a few steps.
+//! - Episode ends that gym does not have (from the paper's authors): the walker also
+//!   stops when its hull speed falls to 0.0005, and "leaving the terrain" is mirrored at
+//!   both ends (hull within 10 vertices of either end) since it may walk either way.
 
 pub mod kicker;
 mod lidar;
