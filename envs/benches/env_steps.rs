@@ -8,10 +8,7 @@ use std::time::{Duration, Instant};
 use poms_envs::{EnvKind, rollout};
 
 fn main() {
-    let wanted: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('-'))
-        .collect();
+    let wanted: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
     println!("| env | rollouts/s | env steps/s | mean steps/rollout |");
     println!("|---|---:|---:|---:|");
     for kind in EnvKind::ALL {

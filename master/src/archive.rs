@@ -35,9 +35,9 @@ impl Insertion {
     /// The cell it landed in, if the evaluation succeeded.
     pub fn cell(self) -> Option<usize> {
         match self {
-            Insertion::NewCell { cell }
-            | Insertion::Replaced { cell }
-            | Insertion::Kept { cell } => Some(cell),
+            Insertion::NewCell { cell } | Insertion::Replaced { cell } | Insertion::Kept { cell } => {
+                Some(cell)
+            }
             Insertion::Failed => None,
         }
     }
@@ -234,10 +234,7 @@ mod tests {
             descriptor: vec![],
         };
         assert_eq!(archive.offer(&[1.0], &failed, &mut rng), Insertion::Failed);
-        assert_eq!(
-            archive.offer(&[1.0], &ok(vec![f32::NAN, 0.0]), &mut rng),
-            Insertion::Failed
-        );
+        assert_eq!(archive.offer(&[1.0], &ok(vec![f32::NAN, 0.0]), &mut rng), Insertion::Failed);
         assert_eq!(archive.filled_count(), 0);
     }
 }

@@ -149,10 +149,7 @@ impl Experiment {
             return Ok(None);
         }
         let remaining = self.spec.evals - self.evaluations;
-        let initial_left = self
-            .spec
-            .initial_population
-            .saturating_sub(self.evaluations);
+        let initial_left = self.spec.initial_population.saturating_sub(self.evaluations);
         let mut refit = None;
         let candidates = if initial_left > 0 {
             let count = self.spec.batch_size.min(initial_left).min(remaining) as usize;
@@ -266,11 +263,7 @@ mod tests {
         experiment
             .run(&mut LocalPool::new(2), &mut records)
             .expect("runs");
-        let rows: Vec<(u64, u64)> = records
-            .0
-            .iter()
-            .map(|r| (r.evaluations, r.loop_index))
-            .collect();
+        let rows: Vec<(u64, u64)> = records.0.iter().map(|r| (r.evaluations, r.loop_index)).collect();
         assert_eq!(
             rows,
             vec![

@@ -63,11 +63,6 @@ impl Evaluator for LocalPool {
         task_seed: u64,
         batch: &[Vec<f32>],
     ) -> Result<Vec<Evaluation>, EvaluatorError> {
-        Ok(poms_worker::evaluate_batch(
-            env,
-            task_seed,
-            batch,
-            self.threads,
-        ))
+        Ok(poms_worker::evaluate_batch(env, task_seed, batch, self.threads))
     }
 }

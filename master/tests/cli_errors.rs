@@ -9,8 +9,8 @@ fn run(args: &[&str]) -> (bool, String) {
         .args(args)
         .output()
         .expect("poms-master starts");
-    let text =
-        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
+    let text = String::from_utf8_lossy(&out.stderr).into_owned()
+        + &String::from_utf8_lossy(&out.stdout);
     (out.status.success(), text)
 }
 
@@ -39,10 +39,7 @@ fn nonsense_numbers_name_the_field_and_write_nothing() {
         all.extend(["--out", &out]);
         let (ok, text) = run(&all);
         assert!(!ok, "{args:?} accepted");
-        assert!(
-            text.contains(&format!("invalid `{field}`")),
-            "{args:?}: {text}"
-        );
+        assert!(text.contains(&format!("invalid `{field}`")), "{args:?}: {text}");
         assert!(!dir.exists(), "{args:?} created the results folder");
     }
 }

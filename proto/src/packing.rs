@@ -38,15 +38,7 @@ mod tests {
 
     #[test]
     fn round_trips_bit_exactly_including_specials() {
-        let values = [
-            0.0,
-            -0.0,
-            1.5,
-            f32::MIN_POSITIVE,
-            f32::NAN,
-            f32::INFINITY,
-            -3.25e-7,
-        ];
+        let values = [0.0, -0.0, 1.5, f32::MIN_POSITIVE, f32::NAN, f32::INFINITY, -3.25e-7];
         let mut bytes = Vec::new();
         pack_f32(&values, &mut bytes);
         assert_eq!(bytes.len(), values.len() * 4);

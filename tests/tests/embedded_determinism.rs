@@ -11,45 +11,20 @@ fn one_and_two_threads_give_identical_files() {
         let out = root.join(format!("threads{threads}"));
         let out_str = out.to_string_lossy().into_owned();
         master(&[
-            "run",
-            "--env",
-            "striker2d",
-            "--algo",
-            "mape-iso",
-            "--evals",
-            "1500",
-            "--seed",
-            "11",
-            "--initial-population",
-            "500",
-            "--batch-size",
-            "100",
-            "--iterations-per-loop",
-            "4",
-            "--threads",
-            threads,
-            "--out",
-            &out_str,
+            "run", "--env", "striker2d", "--algo", "mape-iso", "--evals", "1500", "--seed", "11",
+            "--initial-population", "500", "--batch-size", "100", "--iterations-per-loop", "4",
+            "--threads", threads, "--out", &out_str,
         ]);
         outputs.push(out);
     }
-    for file in [
-        "coverage.csv",
-        "archive.csv",
-        "archive_params.f32",
-        "spec.toml",
-    ] {
+    for file in ["coverage.csv", "archive.csv", "archive_params.f32", "spec.toml"] {
         let a = std::fs::read(outputs[0].join(file)).expect("1-thread file");
         let b = std::fs::read(outputs[1].join(file)).expect("2-thread file");
         assert!(!a.is_empty(), "{file} is empty");
         assert!(a == b, "{file} differs between 1 and 2 threads");
     }
     let coverage = std::fs::read_to_string(outputs[0].join("coverage.csv")).expect("csv");
-    assert_eq!(
-        coverage.lines().count(),
-        1 + 15,
-        "header + one row per iteration"
-    );
+    assert_eq!(coverage.lines().count(), 1 + 15, "header + one row per iteration");
     assert!(coverage.starts_with("evaluations,loop,iteration,filled,coverage"));
     let last = coverage.lines().last().expect("rows");
     assert!(last.starts_with("1500,"), "{last}");

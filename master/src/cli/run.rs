@@ -110,7 +110,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", coverage_path.display()))?;
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = experiment.run(&mut pool, &mut Fanout(vec![&mut coverage, &mut progress]));
+    let outcome = experiment.run(
+        &mut pool,
+        &mut Fanout(vec![&mut coverage, &mut progress]),
+    );
     progress.finish();
     outcome?;
     let seconds = started.elapsed().as_secs_f64();

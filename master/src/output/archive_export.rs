@@ -46,9 +46,7 @@ pub fn write_archive(archive: &GridArchive, files: &ArchiveFiles) -> std::io::Re
     let mut cells = archive.filled_cells().to_vec();
     cells.sort_unstable();
     for cell in cells {
-        let Some(elite) = archive.get(cell) else {
-            continue;
-        };
+        let Some(elite) = archive.get(cell) else { continue };
         let fields: Vec<String> = std::iter::once(cell.to_string())
             .chain(archive.bins_of_cell(cell).iter().map(usize::to_string))
             .chain(elite.descriptor.iter().map(f32::to_string))
@@ -105,26 +103,17 @@ pub fn read_archive(
         let line = line?;
         let fields: Vec<&str> = line.split(',').collect();
         if fields.len() != columns {
-            return Err(bad(
-                line_no,
-                format!("{} fields, expected {columns}", fields.len()),
-            ));
+            return Err(bad(line_no, format!("{} fields, expected {columns}", fields.len())));
         }
         let cell = fields[0]
             .parse()
             .map_err(|e| bad(line_no, format!("cell `{}`: {e}", fields[0])))?;
         let descriptor = fields[1 + axes..]
             .iter()
-            .map(|f| {
-                f.parse::<f32>()
-                    .map_err(|e| bad(line_no, format!("value `{f}`: {e}")))
-            })
+            .map(|f| f.parse::<f32>().map_err(|e| bad(line_no, format!("value `{f}`: {e}"))))
             .collect::<Result<Vec<_>, _>>()?;
         params.read_exact(&mut buffer).map_err(|e| {
-            bad(
-                line_no,
-                format!("archive_params.f32 ends before this row: {e}"),
-            )
+            bad(line_no, format!("archive_params.f32 ends before this row: {e}"))
         })?;
         let values = buffer
             .chunks_exact(4)
