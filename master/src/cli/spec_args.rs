@@ -7,7 +7,7 @@ use poms_master::config::{Algo, ExperimentSpec};
 /// What to run; the numbers default to the paper's schedule.
 #[derive(Debug, Clone, Args)]
 pub struct SpecArgs {
-    /// Environment: striker2d.
+    /// Environment: striker2d, bipedal-walker, bipedal-kicker, panda-striker.
     #[arg(long, default_value = "striker2d")]
     env: EnvKind,
     /// Search algorithm: mape-iso, ps-uniform, ps-glorot.
