@@ -21,6 +21,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     prost_config.protoc_executable(protoc);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out_dir.join("poms_v1_descriptor.bin"))
+        // Batches are cloned for every (re-)send; `Bytes` makes that a reference count.
+        .bytes(".poms.v1.EvaluationBatch.params")
         .compile_with_config(prost_config, &protos, &["."])?;
     Ok(())
 }

@@ -154,7 +154,7 @@ impl Dispatcher {
                 task_seed,
                 param_count: param_count as u32,
                 count: chunk.len() as u32,
-                params,
+                params: params.into(),
             };
             state.chunks.insert(
                 batch_id,

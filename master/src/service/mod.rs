@@ -89,7 +89,17 @@ pub async fn serve(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServeError> {
-    let dispatcher = Arc::new(Dispatcher::new());
+    serve_with_dispatcher(config, Arc::new(Dispatcher::new()), listener, shutdown).await
+}
+
+/// As [`serve`], over a dispatcher the caller keeps a handle to (benchmarks drive it
+/// directly through a [`remote_pool::RemotePool`]).
+pub async fn serve_with_dispatcher(
+    config: ServeConfig,
+    dispatcher: Arc<Dispatcher>,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), ServeError> {
     let registry = Arc::new(Registry::new(
         Arc::clone(&dispatcher),
         config.results_root.clone(),
