@@ -182,7 +182,18 @@ impl Registry {
         let runner = Arc::clone(&entry);
         let spawned = std::thread::Builder::new()
             .name(format!("experiment {id}"))
-            .spawn(move || run_experiment(&runner, experiment, pool));
+            .spawn(move || {
+                let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    run_experiment(&runner, experiment, pool);
+                }));
+                if outcome.is_err() {
+                    // A bug, not bad input: report it rather than leave watchers hanging.
+                    runner.progress.send_modify(|p| {
+                        p.state = v1::ExperimentState::Failed as i32;
+                        p.error = "internal error: the experiment thread panicked".into();
+                    });
+                }
+            });
         if let Err(error) = spawned {
             entry.progress.send_modify(|p| {
                 p.state = v1::ExperimentState::Failed as i32;
