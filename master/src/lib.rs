@@ -10,6 +10,7 @@
 //!   their spec and seed.
 //! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
 //! - [`output`]: `coverage.csv` and the archive export.
+//! - [`report`]: figures and tables from many run folders (`poms-master report`).
 
 pub mod archive;
 pub mod config;
@@ -17,4 +18,5 @@ pub mod driver;
 pub mod evaluator;
 pub mod operators;
 pub mod output;
+pub mod report;
 pub mod rng;

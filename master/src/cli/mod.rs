@@ -1,7 +1,9 @@
 //! Subcommands of `poms-master`.
 
 mod progress;
+mod report;
 mod run;
+mod sweep;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -28,6 +30,10 @@ enum LogFormat {
 enum Command {
     /// Run one experiment to completion in this process (in-process evaluator pool).
     Run(run::RunArgs),
+    /// Run a grid of experiments (algorithms × seeds), skipping the finished ones.
+    Sweep(sweep::SweepArgs),
+    /// Coverage curves, archive heatmaps and Mann-Whitney tests from many run folders.
+    Report(report::ReportArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -37,6 +43,8 @@ pub fn main() -> std::process::ExitCode {
     init_logging(cli.log_format);
     let result = match cli.command {
         Command::Run(args) => run::run(args),
+        Command::Sweep(args) => sweep::sweep(args),
+        Command::Report(args) => report::report(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

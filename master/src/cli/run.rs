@@ -92,15 +92,53 @@ impl Observer for Fanout<'_> {
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let spec = args.spec();
-    let mut experiment = Experiment::new(spec.clone())?;
+    spec.validate()?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))
     });
     prepare_out_dir(&out, args.overwrite)?;
+    let done = execute(spec, &out, args.threads)?;
+    println!(
+        "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
+        done.evaluations,
+        done.seconds,
+        done.evaluations as f64 / done.seconds.max(1e-9),
+        done.threads,
+        100.0 * done.coverage,
+        done.filled,
+        done.cells,
+        out.display()
+    );
+    Ok(())
+}
+
+/// What [`execute`] did.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// Evaluations done.
+    pub evaluations: u64,
+    /// Wall-clock seconds of the search (archive export excluded).
+    pub seconds: f64,
+    /// Evaluator threads.
+    pub threads: usize,
+    /// Final coverage in `[0, 1]`.
+    pub coverage: f64,
+    /// Filled cells.
+    pub filled: usize,
+    /// Total cells.
+    pub cells: usize,
+}
+
+/// Runs `spec` to completion into the existing folder `out` (the one code path of `run`
+/// and `sweep`): writes `spec.toml`, streams `coverage.csv`, then exports the archive.
+/// The archive export is written last, so a folder with it and a `coverage.csv` at the
+/// budget holds a finished run.
+pub fn execute(spec: ExperimentSpec, out: &Path, threads: usize) -> anyhow::Result<Finished> {
+    let mut experiment = Experiment::new(spec.clone())?;
     std::fs::write(out.join("spec.toml"), toml::to_string(&spec)?)
         .with_context(|| format!("writing {}", out.join("spec.toml").display()))?;
 
-    let mut pool = LocalPool::new(args.threads);
+    let mut pool = LocalPool::new(threads);
     tracing::info!(
         env = %spec.env, algo = %spec.algo, evals = spec.evals, seed = spec.seed,
         threads = pool.threads(), out = %out.display(), "starting experiment"
@@ -118,26 +156,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     outcome?;
     let seconds = started.elapsed().as_secs_f64();
 
-    let files = ArchiveFiles::in_dir(&out);
+    let files = ArchiveFiles::in_dir(out);
     write_archive(experiment.archive(), &files)
         .with_context(|| format!("writing the archive to {}", out.display()))?;
     let archive = experiment.archive();
-    println!(
-        "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
-        experiment.evaluations(),
+    Ok(Finished {
+        evaluations: experiment.evaluations(),
         seconds,
-        experiment.evaluations() as f64 / seconds.max(1e-9),
-        pool.threads(),
-        100.0 * archive.coverage(),
-        archive.filled_count(),
-        archive.cell_count(),
-        out.display()
-    );
-    Ok(())
+        threads: pool.threads(),
+        coverage: archive.coverage(),
+        filled: archive.filled_count(),
+        cells: archive.cell_count(),
+    })
 }
 
 /// Creates `out`, refusing to mix a new run into an old one unless told to.
-fn prepare_out_dir(out: &Path, overwrite: bool) -> anyhow::Result<()> {
+pub fn prepare_out_dir(out: &Path, overwrite: bool) -> anyhow::Result<()> {
     let has_results = out.join("coverage.csv").exists() || out.join("spec.toml").exists();
     if has_results && !overwrite {
         bail!(

@@ -1,0 +1,47 @@
+//! `poms-master report DIR...`: figures and a Markdown table from many run folders (see
+//! [`poms_master::report`] for what is written).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use poms_master::report::{ReportOptions, build_report};
+
+/// Flags of `report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Folders to search (recursively) for run folders, i.e. folders with a spec.toml.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Where the figures and report.md go [default: report/].
+    #[arg(long, default_value = "report")]
+    out: PathBuf,
+    /// Heatmap axes by name, `X,Y` (e.g. puck_x,puck_y); default: each env's last two axes.
+    #[arg(long)]
+    heatmap_axes: Option<String>,
+}
+
+pub fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let heatmap_axes = match &args.heatmap_axes {
+        None => None,
+        Some(text) => match text.split_once(',') {
+            Some((x, y)) if !x.trim().is_empty() && !y.trim().is_empty() => {
+                Some((x.trim().to_owned(), y.trim().to_owned()))
+            }
+            _ => bail!("--heatmap-axes takes two axis names, `X,Y` (got `{text}`)"),
+        },
+    };
+    let summary = build_report(&args.dirs, &args.out, &ReportOptions { heatmap_axes })
+        .with_context(|| format!("writing the report to {}", args.out.display()))?;
+    for note in &summary.notes {
+        eprintln!("note: {note}");
+    }
+    println!(
+        "report of {} runs written to {} ({} files, see {})",
+        summary.runs,
+        args.out.display(),
+        summary.files.len(),
+        args.out.join("report.md").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,285 @@
+//! `poms-master sweep`: a grid of experiments (algorithms × seeds on one env), run one after
+//! the other in this process through the same code path as `run`, one folder each:
+//! `OUT/ENV-ALGO-seedS/`.
+//!
+//! Resumable: a folder that already holds a finished run of the same spec (a
+//! `coverage.csv` whose last row reaches the budget and an archive export that reads back
+//! with as many elites as that row's `filled`) is skipped; a partial one (interrupted run)
+//! is re-run from scratch. A finished run of a *different* spec stops the sweep rather than
+//! being overwritten.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use poms_envs::EnvKind;
+use poms_master::config::{Algo, ExperimentSpec};
+use poms_master::output::ArchiveFiles;
+use poms_master::report::runs::{Completeness, completeness};
+
+use super::run::execute;
+
+/// Flags of `sweep`; the schedule flags mean what they mean for `run`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Environment: striker2d.
+    #[arg(long, default_value = "striker2d")]
+    env: EnvKind,
+    /// Algorithms, comma separated (e.g. mape-iso,ps-uniform).
+    #[arg(long, value_delimiter = ',', required = true)]
+    algos: Vec<Algo>,
+    /// Seeds: an inclusive range `1..5` (= 1,2,3,4,5), a list `1,2,7`, or both (`1..3,7`).
+    #[arg(long, default_value = "1..5", value_parser = parse_seeds)]
+    seeds: Seeds,
+    /// Total evaluation budget of every run, initial population included.
+    #[arg(long, default_value_t = 1_000_000)]
+    evals: u64,
+    /// Folder of the sweep; each run goes to OUT/ENV-ALGO-seedS/.
+    #[arg(long)]
+    out: PathBuf,
+    /// Evaluator threads of each run (0 = one per core); runs go one after the other.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Size of the initial U(-1, 1) population.
+    #[arg(long, default_value_t = 2000)]
+    initial_population: u64,
+    /// Iterations per loop (manifold methods refit between loops).
+    #[arg(long, default_value_t = 100)]
+    iterations_per_loop: u64,
+    /// Evaluations per iteration.
+    #[arg(long, default_value_t = 200)]
+    batch_size: u64,
+    /// Standard deviation of parameter-space mutation (mape-iso).
+    #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
+    sigma: f64,
+}
+
+/// A list of seeds, in the order given, without repeats.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Seeds(pub Vec<u64>);
+
+/// Parses `1..5` (inclusive), `1,2,7` and mixtures such as `1..3,7`.
+pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
+    let mut seeds = Vec::new();
+    for part in text.split(',').map(str::trim) {
+        if part.is_empty() {
+            return Err(format!("empty item in seed list `{text}`"));
+        }
+        let number = |s: &str| {
+            s.trim()
+                .parse::<u64>()
+                .map_err(|e| format!("seed `{s}` in `{text}`: {e}"))
+        };
+        if let Some((low, high)) = part.split_once("..") {
+            let (low, high) = (number(low)?, number(high.trim_start_matches('='))?);
+            if low > high {
+                return Err(format!("seed range `{part}` is empty (ranges are inclusive: 1..5)"));
+            }
+            if high - low >= 100_000 {
+                return Err(format!("seed range `{part}` is too long"));
+            }
+            seeds.extend(low..=high);
+        } else {
+            seeds.push(number(part)?);
+        }
+    }
+    let mut unique = Vec::with_capacity(seeds.len());
+    for s in seeds {
+        if !unique.contains(&s) {
+            unique.push(s);
+        }
+    }
+    Ok(Seeds(unique))
+}
+
+/// How many runs a sweep ran, skipped and re-ran.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Tally {
+    /// Runs started in an empty folder.
+    pub ran: usize,
+    /// Finished runs left as they were.
+    pub skipped: usize,
+    /// Partial runs re-run from scratch.
+    pub rerun: usize,
+}
+
+impl SweepArgs {
+    fn spec(&self, algo: Algo, seed: u64) -> ExperimentSpec {
+        let mut spec = ExperimentSpec::paper(self.env, algo, self.evals, seed);
+        spec.initial_population = self.initial_population;
+        spec.iterations_per_loop = self.iterations_per_loop;
+        spec.batch_size = self.batch_size;
+        spec.sigma = self.sigma;
+        spec
+    }
+}
+
+pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
+    let tally = run_sweep(&args)?;
+    println!(
+        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} re-run from scratch)",
+        tally.ran + tally.skipped + tally.rerun,
+        args.out.display(),
+        tally.ran,
+        tally.skipped,
+        tally.rerun
+    );
+    Ok(())
+}
+
+/// Runs every (algorithm, seed) of `args` that is not finished yet.
+pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
+    // Check every spec before the first run starts.
+    let mut plan = Vec::new();
+    for &algo in &args.algos {
+        for &seed in &args.seeds.0 {
+            let spec = args.spec(algo, seed);
+            spec.validate()?;
+            let dir = args.out.join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
+            plan.push((spec, dir));
+        }
+    }
+    let total = plan.len();
+    let mut tally = Tally::default();
+    for (index, (spec, dir)) in plan.into_iter().enumerate() {
+        let label = format!("[{}/{total}] {}", index + 1, dir.display());
+        match completeness(&dir, spec.env, spec.evals) {
+            Completeness::Complete { evaluations } => {
+                check_same_spec(&dir, &spec)?;
+                println!("{label}: complete ({evaluations} evaluations), skipped");
+                tally.skipped += 1;
+                continue;
+            }
+            Completeness::Partial(reason) => {
+                println!("{label}: partial run ({reason}), re-running from scratch");
+                clear_run(&dir)?;
+                tally.rerun += 1;
+            }
+            Completeness::Missing => {
+                println!("{label}: running");
+                tally.ran += 1;
+            }
+        }
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let done = execute(spec, &dir, args.threads)
+            .with_context(|| format!("running {}", dir.display()))?;
+        println!(
+            "{label}: done, {} evaluations in {:.1} s, coverage {:.2}%",
+            done.evaluations,
+            done.seconds,
+            100.0 * done.coverage
+        );
+    }
+    Ok(tally)
+}
+
+/// A finished run must be of the spec the sweep asks for; anything else is not ours to
+/// skip or to overwrite.
+fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
+    let path = dir.join("spec.toml");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let theirs: Result<ExperimentSpec, _> = toml::from_str(&text);
+    match theirs {
+        Ok(theirs) if theirs == *spec => Ok(()),
+        _ => bail!(
+            "{} holds a finished run of a different spec; remove it or choose another --out",
+            dir.display()
+        ),
+    }
+}
+
+/// Removes the files of a partial run so that nothing stale survives the re-run.
+fn clear_run(dir: &Path) -> anyhow::Result<()> {
+    let files = ArchiveFiles::in_dir(dir);
+    for path in [files.csv, files.params, dir.join("coverage.csv"), dir.join("spec.toml")] {
+        if path.exists() {
+            std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Debug, Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        sweep: SweepArgs,
+    }
+
+    #[test]
+    fn seeds_parse_ranges_and_lists() {
+        assert_eq!(parse_seeds("1..5"), Ok(Seeds(vec![1, 2, 3, 4, 5])));
+        assert_eq!(parse_seeds("1,2,7"), Ok(Seeds(vec![1, 2, 7])));
+        assert_eq!(parse_seeds("0..2, 7,1"), Ok(Seeds(vec![0, 1, 2, 7])));
+        assert_eq!(parse_seeds("3"), Ok(Seeds(vec![3])));
+        assert!(parse_seeds("5..1").is_err());
+        assert!(parse_seeds("1,,2").is_err());
+        assert!(parse_seeds("a..3").is_err());
+    }
+
+    #[test]
+    fn sweep_skips_finished_runs_and_reruns_partial_ones() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("sweep");
+        let out_arg = out.to_string_lossy().into_owned();
+        let args = || {
+            Wrapper::parse_from([
+                "sweep",
+                "--env",
+                "striker2d",
+                "--algos",
+                "mape-iso,ps-uniform",
+                "--seeds",
+                "1..2",
+                "--evals",
+                "300",
+                "--initial-population",
+                "100",
+                "--batch-size",
+                "50",
+                "--threads",
+                "2",
+                "--out",
+                &out_arg,
+            ])
+            .sweep
+        };
+        let first = run_sweep(&args()).expect("first sweep");
+        assert_eq!(first, Tally { ran: 4, skipped: 0, rerun: 0 });
+        for name in [
+            "striker2d-mape-iso-seed1",
+            "striker2d-mape-iso-seed2",
+            "striker2d-ps-uniform-seed1",
+            "striker2d-ps-uniform-seed2",
+        ] {
+            assert!(out.join(name).join("archive.csv").is_file(), "{name}");
+        }
+        let coverage = out.join("striker2d-mape-iso-seed1").join("coverage.csv");
+        let before = std::fs::read(&coverage).expect("coverage");
+
+        let second = run_sweep(&args()).expect("second sweep");
+        assert_eq!(second, Tally { ran: 0, skipped: 4, rerun: 0 });
+        assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
+
+        // An interrupted run (no archive export yet) is re-run, and to the same result.
+        std::fs::remove_file(out.join("striker2d-mape-iso-seed1").join("archive.csv"))
+            .expect("remove");
+        let third = run_sweep(&args()).expect("third sweep");
+        assert_eq!(third, Tally { ran: 0, skipped: 3, rerun: 1 });
+        assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
+
+        // A coverage curve cut short is partial too.
+        let other = out.join("striker2d-ps-uniform-seed2").join("coverage.csv");
+        let text = std::fs::read_to_string(&other).expect("coverage");
+        let cut: Vec<&str> = text.lines().take(2).collect();
+        std::fs::write(&other, cut.join("\n") + "\n").expect("write");
+        let fourth = run_sweep(&args()).expect("fourth sweep");
+        assert_eq!(fourth, Tally { ran: 0, skipped: 3, rerun: 1 });
+    }
+}

@@ -1,0 +1,167 @@
+//! Renders every figure from synthetic run folders and checks the files.
+
+use std::path::Path;
+
+use poms_envs::EnvKind;
+
+use super::*;
+use crate::config::{Algo, ExperimentSpec};
+use crate::driver::IterationRecord;
+use crate::output::CoverageCsv;
+
+/// Writes a synthetic run: spec.toml (by the real serializer for known algorithms, by
+/// hand for others), coverage.csv by the real writer, archive.csv by hand.
+fn synthetic_run(root: &Path, algo: &str, seed: u64, gain: f64, latent: bool) {
+    let dir = root.join(format!("striker2d-{algo}-seed{seed}"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let evals = 4000u64;
+    let spec_text = match algo.parse::<Algo>() {
+        Ok(known) => {
+            let spec = ExperimentSpec::paper(EnvKind::Striker2d, known, evals, seed);
+            toml::to_string(&spec).expect("spec")
+        }
+        // An algorithm from another branch: only the fields a report reads, plus one more.
+        Err(_) => format!(
+            "env = \"striker2d\"\nalgo = \"{algo}\"\nseed = {seed}\ntask_seed = {seed}\nevals = {evals}\nlatent_size = 50\n"
+        ),
+    };
+    std::fs::write(dir.join("spec.toml"), spec_text).expect("spec");
+    let cells = EnvKind::Striker2d.spec().cell_count();
+    let mut csv = CoverageCsv::create(&dir.join("coverage.csv")).expect("csv");
+    let mut filled = 0usize;
+    let mut evaluations = 0u64;
+    let mut iteration = 0u64;
+    while evaluations < evals {
+        evaluations += 200;
+        let progress = evaluations as f64 / evals as f64;
+        let target = ((1.0 - (-3.0 * progress).exp()) * gain * cells as f64) as usize;
+        let new_cells = target.saturating_sub(filled);
+        filled = filled.max(target);
+        let share = latent.then(|| 0.8 - 0.5 * progress + 0.01 * seed as f64);
+        csv.write(&IterationRecord {
+            evaluations,
+            loop_index: iteration / 5,
+            iteration,
+            filled,
+            coverage: filled as f64 / cells as f64,
+            new_cells,
+            replaced: 3,
+            failed: 0,
+            parameter_space_share: if iteration < 2 { None } else { share },
+            refit: None,
+        })
+        .expect("row");
+        iteration += 1;
+    }
+    // Fill `filled` cells spread over the grid (wall_class × puck_x × puck_y = 17 × 30 × 30).
+    let mut text = String::from("cell,wall_class_bin,puck_x_bin,puck_y_bin,wall_class,puck_x,puck_y\n");
+    let step = cells / filled.max(1);
+    for k in 0..filled {
+        let cell = (k * step + seed as usize) % cells;
+        let (class, rest) = (cell / 900, cell % 900);
+        let (x, y) = (rest / 30, rest % 30);
+        text.push_str(&format!("{cell},{class},{x},{y},{class},0.1,0.2\n"));
+    }
+    std::fs::write(dir.join("archive.csv"), text).expect("archive");
+    std::fs::write(dir.join("archive_params.f32"), []).expect("params");
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).expect("png");
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    assert_eq!(&bytes[12..16], b"IHDR", "{}: first chunk is not IHDR", path.display());
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    (be(16), be(20))
+}
+
+fn check_svg(path: &Path, (w, h): (u32, u32)) {
+    let text = std::fs::read_to_string(path).expect("svg");
+    let start = text.find("<svg").unwrap_or_else(|| panic!("{}: no <svg", path.display()));
+    let open = &text[start..start + text[start..].find('>').expect("svg tag closes")];
+    assert!(open.contains(&format!("width=\"{w}\"")), "{open}");
+    assert!(open.contains(&format!("height=\"{h}\"")), "{open}");
+    assert!(text.trim_end().ends_with("</svg>"), "{}: not closed", path.display());
+    // XML-ish: every `<` starts a tag that is closed by a `>`.
+    assert_eq!(text.matches('<').count(), text.matches('>').count());
+}
+
+#[test]
+fn renders_every_figure_and_the_table_from_synthetic_runs() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let runs = dir.path().join("runs");
+    // Nested folders are found too.
+    let nested = runs.join("batch-a");
+    for seed in 1..=5 {
+        synthetic_run(&runs, "mape-iso", seed, 0.30 + 0.01 * seed as f64, false);
+        synthetic_run(&nested, "poms", seed, 0.40 + 0.01 * seed as f64, true);
+        synthetic_run(&runs, "ps-uniform", seed, 0.20 + 0.005 * seed as f64, false);
+    }
+    let out = dir.path().join("report");
+    let summary = build_report(&[runs], &out, &ReportOptions::default()).expect("report");
+    assert_eq!(summary.runs, 15);
+
+    let coverage = out.join("coverage-striker2d.png");
+    assert_eq!(png_size(&coverage), plots::COVERAGE_SIZE);
+    check_svg(&out.join("coverage-striker2d.svg"), plots::COVERAGE_SIZE);
+    let heatmap = out.join("heatmap-striker2d.png");
+    assert_eq!(png_size(&heatmap), plots::heatmap_size(3));
+    check_svg(&out.join("heatmap-striker2d.svg"), plots::heatmap_size(3));
+
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(md.contains("## striker2d"), "{md}");
+    // poms beats mape-iso on all 5 seeds: U = 25, exact p = 1/252.
+    let poms = md.lines().find(|l| l.starts_with("| poms †")).expect("poms row");
+    assert!(poms.contains("| 0.0040 | 25 | exact |"), "{poms}");
+    let ps = md.lines().find(|l| l.starts_with("| ps-uniform |")).expect("ps row");
+    assert!(ps.contains("| 1.0000 | 0 | exact |"), "{ps}");
+    assert!(md.contains("| mape-iso | 5 | 4000 |"), "{md}");
+
+    // A copy for looking at by eye: POMS_REPORT_KEEP=DIR keeps the figures.
+    if let Ok(keep) = std::env::var("POMS_REPORT_KEEP") {
+        let keep = Path::new(&keep);
+        std::fs::create_dir_all(keep).expect("keep dir");
+        for f in &summary.files {
+            if let Some(name) = f.file_name() {
+                std::fs::copy(f, keep.join(name)).expect("copy");
+            }
+        }
+    }
+}
+
+#[test]
+fn figures_without_latent_methods_or_baseline_still_render() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let runs = dir.path().join("runs");
+    synthetic_run(&runs, "ps-glorot", 3, 0.2, false);
+    let out = dir.path().join("report");
+    let summary = build_report(&[runs], &out, &ReportOptions::default()).expect("report");
+    assert_eq!(png_size(&out.join("coverage-striker2d.png")), plots::COVERAGE_SIZE_SINGLE);
+    assert_eq!(png_size(&out.join("heatmap-striker2d.png")), plots::heatmap_size(1));
+    assert!(summary.notes.iter().any(|n| n.contains("single seed")));
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(md.contains("no `mape-iso` runs"), "{md}");
+}
+
+#[test]
+fn projection_counts_cells_along_the_collapsed_axis() {
+    let grid = EnvKind::Striker2d.spec().grid;
+    assert_eq!(projection_axes("striker2d", grid, None).expect("axes"), (1, 2));
+    let wanted = ("wall_class".to_owned(), "puck_y".to_owned());
+    assert_eq!(projection_axes("striker2d", grid, Some(&wanted)).expect("axes"), (0, 2));
+    let same = ("puck_y".to_owned(), "puck_y".to_owned());
+    assert!(projection_axes("striker2d", grid, Some(&same)).is_err());
+    let cells = vec![vec![0, 3, 4], vec![5, 3, 4], vec![1, 0, 29]];
+    let counts = project(&cells, grid, 1, 2);
+    assert_eq!(counts.len(), 30);
+    assert_eq!(counts[3][4], 2);
+    assert_eq!(counts[0][29], 1);
+    assert_eq!(counts.iter().flatten().sum::<u32>(), 3);
+}
+
+#[test]
+fn no_runs_is_an_error() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let err = build_report(&[dir.path().to_path_buf()], &dir.path().join("r"), &ReportOptions::default())
+        .expect_err("no runs");
+    assert!(matches!(err, ReportError::NoRuns(_)));
+}
