@@ -148,10 +148,7 @@ pub fn execute(spec: ExperimentSpec, out: &Path, threads: usize) -> anyhow::Resu
         .with_context(|| format!("creating {}", coverage_path.display()))?;
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = experiment.run(
-        &mut pool,
-        &mut Fanout(vec![&mut coverage, &mut progress]),
-    );
+    let outcome = experiment.run(&mut pool, &mut Fanout(vec![&mut coverage, &mut progress]));
     progress.finish();
     outcome?;
     let seconds = started.elapsed().as_secs_f64();

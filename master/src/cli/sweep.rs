@@ -73,7 +73,9 @@ pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
         if let Some((low, high)) = part.split_once("..") {
             let (low, high) = (number(low)?, number(high.trim_start_matches('='))?);
             if low > high {
-                return Err(format!("seed range `{part}` is empty (ranges are inclusive: 1..5)"));
+                return Err(format!(
+                    "seed range `{part}` is empty (ranges are inclusive: 1..5)"
+                ));
             }
             if high - low >= 100_000 {
                 return Err(format!("seed range `{part}` is too long"));
@@ -135,7 +137,9 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
         for &seed in &args.seeds.0 {
             let spec = args.spec(algo, seed);
             spec.validate()?;
-            let dir = args.out.join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
+            let dir = args
+                .out
+                .join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
             plan.push((spec, dir));
         }
     }
@@ -192,7 +196,12 @@ fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
 /// Removes the files of a partial run so that nothing stale survives the re-run.
 fn clear_run(dir: &Path) -> anyhow::Result<()> {
     let files = ArchiveFiles::in_dir(dir);
-    for path in [files.csv, files.params, dir.join("coverage.csv"), dir.join("spec.toml")] {
+    for path in [
+        files.csv,
+        files.params,
+        dir.join("coverage.csv"),
+        dir.join("spec.toml"),
+    ] {
         if path.exists() {
             std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
         }
@@ -251,7 +260,14 @@ mod tests {
             .sweep
         };
         let first = run_sweep(&args()).expect("first sweep");
-        assert_eq!(first, Tally { ran: 4, skipped: 0, rerun: 0 });
+        assert_eq!(
+            first,
+            Tally {
+                ran: 4,
+                skipped: 0,
+                rerun: 0
+            }
+        );
         for name in [
             "striker2d-mape-iso-seed1",
             "striker2d-mape-iso-seed2",
@@ -264,14 +280,28 @@ mod tests {
         let before = std::fs::read(&coverage).expect("coverage");
 
         let second = run_sweep(&args()).expect("second sweep");
-        assert_eq!(second, Tally { ran: 0, skipped: 4, rerun: 0 });
+        assert_eq!(
+            second,
+            Tally {
+                ran: 0,
+                skipped: 4,
+                rerun: 0
+            }
+        );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
 
         // An interrupted run (no archive export yet) is re-run, and to the same result.
         std::fs::remove_file(out.join("striker2d-mape-iso-seed1").join("archive.csv"))
             .expect("remove");
         let third = run_sweep(&args()).expect("third sweep");
-        assert_eq!(third, Tally { ran: 0, skipped: 3, rerun: 1 });
+        assert_eq!(
+            third,
+            Tally {
+                ran: 0,
+                skipped: 3,
+                rerun: 1
+            }
+        );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
 
         // A coverage curve cut short is partial too.
@@ -280,6 +310,13 @@ mod tests {
         let cut: Vec<&str> = text.lines().take(2).collect();
         std::fs::write(&other, cut.join("\n") + "\n").expect("write");
         let fourth = run_sweep(&args()).expect("fourth sweep");
-        assert_eq!(fourth, Tally { ran: 0, skipped: 3, rerun: 1 });
+        assert_eq!(
+            fourth,
+            Tally {
+                ran: 0,
+                skipped: 3,
+                rerun: 1
+            }
+        );
     }
 }

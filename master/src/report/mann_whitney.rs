@@ -308,13 +308,21 @@ mod tests {
         for &(name, x, y, u, exact, asymptotic) in CASES {
             let a = greater(x, y, Method::Asymptotic).expect("valid samples");
             assert_eq!(a.u, u, "{name}: U");
-            assert!((a.p - asymptotic).abs() < 1e-6, "{name}: asymptotic {} vs {asymptotic}", a.p);
+            assert!(
+                (a.p - asymptotic).abs() < 1e-6,
+                "{name}: asymptotic {} vs {asymptotic}",
+                a.p
+            );
             assert_eq!(a.method, Method::Asymptotic);
             if !exact.is_nan() {
                 assert!(!a.ties, "{name}");
                 let e = greater(x, y, Method::Exact).expect("valid samples");
                 assert_eq!(e.u, u, "{name}: U");
-                assert!((e.p - exact).abs() < 1e-6, "{name}: exact {} vs {exact}", e.p);
+                assert!(
+                    (e.p - exact).abs() < 1e-6,
+                    "{name}: exact {} vs {exact}",
+                    e.p
+                );
                 // Auto picks the exact distribution for these small samples without ties.
                 let auto = greater(x, y, Method::Auto).expect("valid samples");
                 assert_eq!(auto.method, Method::Exact, "{name}");
@@ -361,7 +369,10 @@ mod tests {
         ];
         for (x, want) in known {
             let got = erfc(x);
-            assert!(((got - want) / want).abs() < 1e-10, "erfc({x}) = {got}, want {want}");
+            assert!(
+                ((got - want) / want).abs() < 1e-10,
+                "erfc({x}) = {got}, want {want}"
+            );
         }
     }
 

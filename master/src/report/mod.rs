@@ -7,7 +7,8 @@
 //! - `coverage-ENV.png` / `.svg`: coverage against cumulative evaluations, median and 25–75%
 //!   band across seeds per algorithm, and the latent methods' mixing ratio below (the paper's
 //!   Figure 3). A latent method is one whose `coverage.csv` has a non-empty
-//!   `parameter_space_share` or whose name starts with `poms`.
+//!   `parameter_space_share` below 1 somewhere (children made in a latent
+//!   space) or whose name starts with `poms`.
 //! - `heatmap-ENV.png` / `.svg`: the final archive of one seed per algorithm (the seed whose
 //!   final coverage is the median of that algorithm's seeds, the lower one on a tie),
 //!   projected on two grid axes (the paper's Figure 4). Default axes: the env's last two
@@ -132,7 +133,11 @@ pub fn build_report(
                 dir.display(),
                 run.final_evaluations(),
                 run.budget,
-                if run.has_archive { "" } else { ", no archive export" }
+                if run.has_archive {
+                    ""
+                } else {
+                    ", no archive export"
+                }
             ));
         }
         by_env
@@ -200,7 +205,7 @@ pub fn build_report(
         if let Some(written) = write_heatmaps(out, env, &algos, options, &mut summary)? {
             let _ = writeln!(
                 markdown,
-                "Archives ({written}): ![heatmap {env}](heatmap-{}.png)\n",
+                "Archives ({written}):\n\n![heatmap {env}](heatmap-{}.png)\n",
                 file_safe(env)
             );
         }
@@ -227,7 +232,13 @@ fn order_algorithms(algos: &BTreeMap<String, Vec<Run>>) -> Vec<(String, Vec<Run>
 
 fn file_safe(name: &str) -> String {
     name.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
@@ -243,25 +254,40 @@ fn write_env_table(
         "| algorithm | seeds | evaluations | final coverage median (%) | q25 | q75 | p vs `{BASELINE}` | U | test |"
     );
     markdown.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---|\n");
-    let finals = |runs: &[Run]| -> Vec<f64> { runs.iter().map(|r| 100.0 * r.final_coverage()).collect() };
+    let finals =
+        |runs: &[Run]| -> Vec<f64> { runs.iter().map(|r| 100.0 * r.final_coverage()).collect() };
     let baseline = algos
         .iter()
         .find(|(a, _)| a == BASELINE)
         .map(|(_, r)| finals(r));
     for (algo, list) in algos {
         let values = finals(list);
-        let Some(s) = stats::summary(&values) else { continue };
+        let Some(s) = stats::summary(&values) else {
+            continue;
+        };
         let evaluations: Vec<u64> = list.iter().map(Run::final_evaluations).collect();
         let (lo, hi) = (
             evaluations.iter().copied().min().unwrap_or(0),
             evaluations.iter().copied().max().unwrap_or(0),
         );
-        let evals = if lo == hi { lo.to_string() } else { format!("{lo}–{hi}") };
+        let evals = if lo == hi {
+            lo.to_string()
+        } else {
+            format!("{lo}–{hi}")
+        };
         let latent = list.iter().any(Run::is_latent);
-        let name = if latent { format!("{algo} \u{2020}") } else { algo.clone() };
+        let name = if latent {
+            format!("{algo} \u{2020}")
+        } else {
+            algo.clone()
+        };
         let (p, u, test) = match (&baseline, algo.as_str()) {
             (_, BASELINE) => ("—".to_owned(), "—".to_owned(), "baseline".to_owned()),
-            (None, _) => ("n/a".to_owned(), "—".to_owned(), format!("no `{BASELINE}` runs")),
+            (None, _) => (
+                "n/a".to_owned(),
+                "—".to_owned(),
+                format!("no `{BASELINE}` runs"),
+            ),
             (Some(base), _) => {
                 match mann_whitney::greater(&values, base, mann_whitney::Method::Auto) {
                     Ok(t) => (
@@ -326,7 +352,8 @@ pub fn project(cells: &[Vec<usize>], grid: &[DescriptorAxis], x: usize, y: usize
     let (nx, ny) = (grid[x].bins, if x == y { 1 } else { grid[y].bins });
     let mut counts = vec![vec![0u32; ny]; nx];
     for bins in cells {
-        let (Some(&i), Some(&j)) = (bins.get(x), if x == y { Some(&0) } else { bins.get(y) }) else {
+        let (Some(&i), Some(&j)) = (bins.get(x), if x == y { Some(&0) } else { bins.get(y) })
+        else {
             continue;
         };
         if i < nx && j < ny {
@@ -343,10 +370,14 @@ fn write_heatmaps(
     options: &ReportOptions,
     summary: &mut ReportSummary,
 ) -> Result<Option<String>, ReportError> {
-    let Some(grid) = algos.iter().flat_map(|(_, r)| r.iter()).find_map(|r| r.grid) else {
-        summary
-            .notes
-            .push(format!("{env}: environment unknown to this build, no heatmap"));
+    let Some(grid) = algos
+        .iter()
+        .flat_map(|(_, r)| r.iter())
+        .find_map(|r| r.grid)
+    else {
+        summary.notes.push(format!(
+            "{env}: environment unknown to this build, no heatmap"
+        ));
         return Ok(None);
     };
     if grid.is_empty() {
@@ -363,7 +394,11 @@ fn write_heatmaps(
             continue;
         };
         panels.push(HeatmapPanel {
-            title: format!("{algo}, seed {} ({:.1}%)", run.seed, 100.0 * run.final_coverage()),
+            title: format!(
+                "{algo}, seed {} ({:.1}%)",
+                run.seed,
+                100.0 * run.final_coverage()
+            ),
             counts: project(&run.cells, grid, x, y),
         });
     }
@@ -392,9 +427,11 @@ fn write_heatmaps(
     let stem = out.join(format!("heatmap-{}", file_safe(env)));
     plots::heatmap_figure(
         &stem,
-        &format!("{env}: final archives, {} × {}", grid[x].name, y_axis.name),
+        &format!(
+            "{env}: final archives, {} × {} (colour: {collapsed} cells)",
+            grid[x].name, y_axis.name
+        ),
         (&grid[x], y_axis),
-        &collapsed,
         &panels,
     )?;
     summary.files.push(stem.with_extension("png"));

@@ -78,7 +78,9 @@ pub fn register_font() -> Result<(), ReportError> {
         plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()
     });
     if !loaded {
-        return Err(ReportError::Plot("the embedded DejaVu Sans font does not load".into()));
+        return Err(ReportError::Plot(
+            "the embedded DejaVu Sans font does not load".into(),
+        ));
     }
     Ok(())
 }
@@ -120,10 +122,19 @@ pub fn coverage_figure(stem: &Path, title: &str, curves: &[AlgoCurves]) -> Resul
         COVERAGE_SIZE_SINGLE
     };
     let png = stem.with_extension("png");
-    draw_coverage(BitMapBackend::new(&png, size).into_drawing_area(), title, curves)
-        .map_err(plot_err)?;
+    draw_coverage(
+        BitMapBackend::new(&png, size).into_drawing_area(),
+        title,
+        curves,
+    )
+    .map_err(plot_err)?;
     let svg = stem.with_extension("svg");
-    draw_coverage(SVGBackend::new(&svg, size).into_drawing_area(), title, curves).map_err(plot_err)
+    draw_coverage(
+        SVGBackend::new(&svg, size).into_drawing_area(),
+        title,
+        curves,
+    )
+    .map_err(plot_err)
 }
 
 /// Writes the heatmap figure to `stem.png` and `stem.svg`.
@@ -131,7 +142,6 @@ pub fn heatmap_figure(
     stem: &Path,
     title: &str,
     axes: (&DescriptorAxis, &DescriptorAxis),
-    collapsed: &str,
     panels: &[HeatmapPanel],
 ) -> Result<(), ReportError> {
     register_font()?;
@@ -141,13 +151,17 @@ pub fn heatmap_figure(
         BitMapBackend::new(&png, size).into_drawing_area(),
         title,
         axes,
-        collapsed,
         panels,
     )
     .map_err(plot_err)?;
     let svg = stem.with_extension("svg");
-    draw_heatmaps(SVGBackend::new(&svg, size).into_drawing_area(), title, axes, collapsed, panels)
-        .map_err(plot_err)
+    draw_heatmaps(
+        SVGBackend::new(&svg, size).into_drawing_area(),
+        title,
+        axes,
+        panels,
+    )
+    .map_err(plot_err)
 }
 
 /// Pixel size of a heatmap figure with `panels` panels.
@@ -196,7 +210,7 @@ fn draw_coverage<DB: DrawingBackend>(
         .iter()
         .flat_map(|c| c.coverage.iter().map(|p| p.y.q75))
         .fold(1.0f64, f64::max);
-    let y_max = (y_max * 1.08).min(100.0).max(1.0);
+    let y_max = (y_max * 1.08).clamp(1.0, 100.0);
     let latent: Vec<(usize, &AlgoCurves)> = curves
         .iter()
         .enumerate()
@@ -235,7 +249,9 @@ fn draw_coverage<DB: DrawingBackend>(
                 colour.stroke_width(3),
             ))?
             .label(format!("{} (n={})", c.algo, c.seeds))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], colour.stroke_width(4)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 26, y)], colour.stroke_width(4))
+            });
     }
     chart
         .configure_series_labels()
@@ -257,7 +273,7 @@ fn draw_coverage<DB: DrawingBackend>(
         chart
             .configure_mesh()
             .x_desc("evaluations (cumulative)")
-            .y_desc("param.-space share")
+            .y_desc("parameter-space share")
             .x_label_formatter(&|x| compact(*x))
             .y_label_formatter(&|y| format!("{y:.1}"))
             .y_labels(6)
@@ -307,7 +323,10 @@ fn draw_band<DB: DrawingBackend>(
         .map(|p| (p.x, p.y.q75))
         .chain(points.iter().rev().map(|p| (p.x, p.y.q25)))
         .collect();
-    chart.draw_series(std::iter::once(Polygon::new(outline, colour.mix(0.22).filled())))?;
+    chart.draw_series(std::iter::once(Polygon::new(
+        outline,
+        colour.mix(0.22).filled(),
+    )))?;
     Ok(())
 }
 
@@ -315,7 +334,6 @@ fn draw_heatmaps<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     (x_axis, y_axis): (&DescriptorAxis, &DescriptorAxis),
-    collapsed: &str,
     panels: &[HeatmapPanel],
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
@@ -362,11 +380,15 @@ fn draw_heatmaps<DB: DrawingBackend>(
             EMPTY_CELL.filled(),
         )))?;
         chart.draw_series(panel.counts.iter().enumerate().flat_map(|(i, column)| {
-            column.iter().enumerate().filter(|(_, c)| **c > 0).map(move |(j, &c)| {
-                let x0 = x_axis.low + i as f64 * dx;
-                let y0 = y_axis.low + j as f64 * dy;
-                Rectangle::new([(x0, y0), (x0 + dx, y0 + dy)], colour(c).filled())
-            })
+            column
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c > 0)
+                .map(move |(j, &c)| {
+                    let x0 = x_axis.low + i as f64 * dx;
+                    let y0 = y_axis.low + j as f64 * dy;
+                    Rectangle::new([(x0, y0), (x0 + dx, y0 + dy)], colour(c).filled())
+                })
         }))?;
     }
 
@@ -378,7 +400,7 @@ fn draw_heatmaps<DB: DrawingBackend>(
         .margin_right(6)
         .y_label_area_size(0)
         .right_y_label_area_size(40)
-        .caption(format!("cells ({collapsed})"), (FONT, 13))
+        .caption("cells", (FONT, 15))
         .build_cartesian_2d(0f64..1f64, 0.5f64..max_count as f64 + 0.5)?;
     bar.configure_mesh()
         .disable_mesh()

@@ -65,9 +65,15 @@ impl Run {
         self.has_archive && self.final_evaluations() >= self.budget
     }
 
-    /// A latent method: its curve has a mixing ratio, or its name starts with `poms`.
+    /// A latent method: its name starts with `poms`, or its curve has a mixing ratio below
+    /// 1 somewhere (some children were made in a latent space). A share that is always 1
+    /// (as `mape-iso` writes: every child mutated in parameter space) does not count.
     pub fn is_latent(&self) -> bool {
-        self.algo.starts_with("poms") || self.rows.iter().any(|r| r.parameter_space_share.is_some())
+        self.algo.starts_with("poms")
+            || self
+                .rows
+                .iter()
+                .any(|r| r.parameter_space_share.is_some_and(|s| s < 1.0))
     }
 }
 
@@ -106,10 +112,12 @@ fn walk(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), ReportError> {
 pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), ReportError> {
     let path = dir.join("spec.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| ReportError::io(&path, e))?;
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ReportError::Format {
-        path: path.clone(),
-        problem: e.to_string(),
-    })?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| ReportError::Format {
+            path: path.clone(),
+            problem: e.to_string(),
+        })?;
     let string = |key: &str| {
         table
             .get(key)
@@ -130,7 +138,12 @@ pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), Report
                 problem: format!("no non-negative integer field `{key}`"),
             })
     };
-    Ok((string("env")?, string("algo")?, integer("seed")?, integer("evals")?))
+    Ok((
+        string("env")?,
+        string("algo")?,
+        integer("seed")?,
+        integer("evals")?,
+    ))
 }
 
 /// Reads `coverage.csv` of `dir` (columns found by header name; a missing file or an
@@ -154,7 +167,10 @@ pub fn read_coverage(dir: &Path) -> Result<Vec<CoverageRow>, ReportError> {
     let (Some(evaluations), Some(filled), Some(coverage)) =
         (column("evaluations"), column("filled"), column("coverage"))
     else {
-        return Err(bad(1, format!("header `{header}` lacks evaluations/filled/coverage")));
+        return Err(bad(
+            1,
+            format!("header `{header}` lacks evaluations/filled/coverage"),
+        ));
     };
     let share = column("parameter_space_share");
     let mut rows = Vec::new();
@@ -169,16 +185,22 @@ pub fn read_coverage(dir: &Path) -> Result<Vec<CoverageRow>, ReportError> {
             break;
         }
         let field = |i: usize| fields[i].trim();
-        let parse_err = |name: &str, e: &dyn std::fmt::Display| bad(line_no, format!("{name}: {e}"));
+        let parse_err =
+            |name: &str, e: &dyn std::fmt::Display| bad(line_no, format!("{name}: {e}"));
         rows.push(CoverageRow {
             evaluations: field(evaluations)
                 .parse()
                 .map_err(|e| parse_err("evaluations", &e))?,
             filled: field(filled).parse().map_err(|e| parse_err("filled", &e))?,
-            coverage: field(coverage).parse().map_err(|e| parse_err("coverage", &e))?,
+            coverage: field(coverage)
+                .parse()
+                .map_err(|e| parse_err("coverage", &e))?,
             parameter_space_share: match share.map(field) {
                 None | Some("") => None,
-                Some(v) => Some(v.parse().map_err(|e| parse_err("parameter_space_share", &e))?),
+                Some(v) => Some(
+                    v.parse()
+                        .map_err(|e| parse_err("parameter_space_share", &e))?,
+                ),
             },
         });
     }
@@ -267,9 +289,14 @@ pub enum Completeness {
 /// row of `coverage.csv` reaches the budget, and the archive export reads back (params
 /// included) with as many elites as the last row's `filled`.
 pub fn completeness(dir: &Path, env: EnvKind, budget: u64) -> Completeness {
-    let any = ["spec.toml", "coverage.csv", "archive.csv", "archive_params.f32"]
-        .iter()
-        .any(|f| dir.join(f).exists());
+    let any = [
+        "spec.toml",
+        "coverage.csv",
+        "archive.csv",
+        "archive_params.f32",
+    ]
+    .iter()
+    .any(|f| dir.join(f).exists());
     if !any {
         return Completeness::Missing;
     }

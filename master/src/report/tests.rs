@@ -37,7 +37,14 @@ fn synthetic_run(root: &Path, algo: &str, seed: u64, gain: f64, latent: bool) {
         let target = ((1.0 - (-3.0 * progress).exp()) * gain * cells as f64) as usize;
         let new_cells = target.saturating_sub(filled);
         filled = filled.max(target);
-        let share = latent.then(|| 0.8 - 0.5 * progress + 0.01 * seed as f64);
+        // Like the real writers: latent methods log a share below 1, mape-iso a constant 1.
+        let share = if latent {
+            Some(0.8 - 0.5 * progress + 0.01 * seed as f64)
+        } else if algo == "mape-iso" {
+            Some(1.0)
+        } else {
+            None
+        };
         csv.write(&IterationRecord {
             evaluations,
             loop_index: iteration / 5,
@@ -54,7 +61,8 @@ fn synthetic_run(root: &Path, algo: &str, seed: u64, gain: f64, latent: bool) {
         iteration += 1;
     }
     // Fill `filled` cells spread over the grid (wall_class × puck_x × puck_y = 17 × 30 × 30).
-    let mut text = String::from("cell,wall_class_bin,puck_x_bin,puck_y_bin,wall_class,puck_x,puck_y\n");
+    let mut text =
+        String::from("cell,wall_class_bin,puck_x_bin,puck_y_bin,wall_class,puck_x,puck_y\n");
     let step = cells / filled.max(1);
     for k in 0..filled {
         let cell = (k * step + seed as usize) % cells;
@@ -68,19 +76,35 @@ fn synthetic_run(root: &Path, algo: &str, seed: u64, gain: f64, latent: bool) {
 
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).expect("png");
-    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
-    assert_eq!(&bytes[12..16], b"IHDR", "{}: first chunk is not IHDR", path.display());
+    assert_eq!(
+        &bytes[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{} is not a PNG",
+        path.display()
+    );
+    assert_eq!(
+        &bytes[12..16],
+        b"IHDR",
+        "{}: first chunk is not IHDR",
+        path.display()
+    );
     let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
     (be(16), be(20))
 }
 
 fn check_svg(path: &Path, (w, h): (u32, u32)) {
     let text = std::fs::read_to_string(path).expect("svg");
-    let start = text.find("<svg").unwrap_or_else(|| panic!("{}: no <svg", path.display()));
+    let start = text
+        .find("<svg")
+        .unwrap_or_else(|| panic!("{}: no <svg", path.display()));
     let open = &text[start..start + text[start..].find('>').expect("svg tag closes")];
     assert!(open.contains(&format!("width=\"{w}\"")), "{open}");
     assert!(open.contains(&format!("height=\"{h}\"")), "{open}");
-    assert!(text.trim_end().ends_with("</svg>"), "{}: not closed", path.display());
+    assert!(
+        text.trim_end().ends_with("</svg>"),
+        "{}: not closed",
+        path.display()
+    );
     // XML-ish: every `<` starts a tag that is closed by a `>`.
     assert_eq!(text.matches('<').count(), text.matches('>').count());
 }
@@ -110,9 +134,15 @@ fn renders_every_figure_and_the_table_from_synthetic_runs() {
     let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
     assert!(md.contains("## striker2d"), "{md}");
     // poms beats mape-iso on all 5 seeds: U = 25, exact p = 1/252.
-    let poms = md.lines().find(|l| l.starts_with("| poms †")).expect("poms row");
+    let poms = md
+        .lines()
+        .find(|l| l.starts_with("| poms †"))
+        .expect("poms row");
     assert!(poms.contains("| 0.0040 | 25 | exact |"), "{poms}");
-    let ps = md.lines().find(|l| l.starts_with("| ps-uniform |")).expect("ps row");
+    let ps = md
+        .lines()
+        .find(|l| l.starts_with("| ps-uniform |"))
+        .expect("ps row");
     assert!(ps.contains("| 1.0000 | 0 | exact |"), "{ps}");
     assert!(md.contains("| mape-iso | 5 | 4000 |"), "{md}");
 
@@ -135,8 +165,14 @@ fn figures_without_latent_methods_or_baseline_still_render() {
     synthetic_run(&runs, "ps-glorot", 3, 0.2, false);
     let out = dir.path().join("report");
     let summary = build_report(&[runs], &out, &ReportOptions::default()).expect("report");
-    assert_eq!(png_size(&out.join("coverage-striker2d.png")), plots::COVERAGE_SIZE_SINGLE);
-    assert_eq!(png_size(&out.join("heatmap-striker2d.png")), plots::heatmap_size(1));
+    assert_eq!(
+        png_size(&out.join("coverage-striker2d.png")),
+        plots::COVERAGE_SIZE_SINGLE
+    );
+    assert_eq!(
+        png_size(&out.join("heatmap-striker2d.png")),
+        plots::heatmap_size(1)
+    );
     assert!(summary.notes.iter().any(|n| n.contains("single seed")));
     let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
     assert!(md.contains("no `mape-iso` runs"), "{md}");
@@ -145,9 +181,15 @@ fn figures_without_latent_methods_or_baseline_still_render() {
 #[test]
 fn projection_counts_cells_along_the_collapsed_axis() {
     let grid = EnvKind::Striker2d.spec().grid;
-    assert_eq!(projection_axes("striker2d", grid, None).expect("axes"), (1, 2));
+    assert_eq!(
+        projection_axes("striker2d", grid, None).expect("axes"),
+        (1, 2)
+    );
     let wanted = ("wall_class".to_owned(), "puck_y".to_owned());
-    assert_eq!(projection_axes("striker2d", grid, Some(&wanted)).expect("axes"), (0, 2));
+    assert_eq!(
+        projection_axes("striker2d", grid, Some(&wanted)).expect("axes"),
+        (0, 2)
+    );
     let same = ("puck_y".to_owned(), "puck_y".to_owned());
     assert!(projection_axes("striker2d", grid, Some(&same)).is_err());
     let cells = vec![vec![0, 3, 4], vec![5, 3, 4], vec![1, 0, 29]];
@@ -161,7 +203,11 @@ fn projection_counts_cells_along_the_collapsed_axis() {
 #[test]
 fn no_runs_is_an_error() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let err = build_report(&[dir.path().to_path_buf()], &dir.path().join("r"), &ReportOptions::default())
-        .expect_err("no runs");
+    let err = build_report(
+        &[dir.path().to_path_buf()],
+        &dir.path().join("r"),
+        &ReportOptions::default(),
+    )
+    .expect_err("no runs");
     assert!(matches!(err, ReportError::NoRuns(_)));
 }
