@@ -2,9 +2,11 @@
 
 mod client;
 mod progress;
+mod report;
 mod run;
 mod serve;
 mod spec_args;
+mod sweep;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -43,6 +45,10 @@ enum Command {
     List(client::ListArgs),
     /// Stop an experiment (its results folder keeps what was done).
     Cancel(client::ExperimentArgs),
+    /// Run a grid of experiments (algorithms × seeds), skipping the finished ones.
+    Sweep(sweep::SweepArgs),
+    /// Coverage curves, archive heatmaps and Mann-Whitney tests from many run folders.
+    Report(report::ReportArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -58,6 +64,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Status(args) => client::status(args),
         Command::List(args) => client::list(args),
         Command::Cancel(args) => client::cancel(args),
+        Command::Sweep(args) => sweep::sweep(args),
+        Command::Report(args) => report::report(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

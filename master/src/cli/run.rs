@@ -1,9 +1,10 @@
 //! `poms-master run`: one experiment, start to finish, in this process.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
+use poms_master::config::ExperimentSpec;
 use poms_master::driver::Experiment;
 use poms_master::evaluator::LocalPool;
 use poms_master::results;
@@ -29,33 +30,66 @@ pub struct RunArgs {
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let spec = args.spec.spec();
-    let mut experiment = Experiment::new(spec.clone())?;
+    spec.validate()?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))
     });
     results::prepare_dir(&out, args.overwrite)?;
-    let mut pool = LocalPool::new(args.threads);
+    let done = execute(spec, &out, args.threads)?;
+    println!(
+        "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
+        done.evaluations,
+        done.seconds,
+        done.evaluations as f64 / done.seconds.max(1e-9),
+        done.threads,
+        100.0 * done.coverage,
+        done.filled,
+        done.cells,
+        out.display()
+    );
+    Ok(())
+}
+
+/// What [`execute`] did.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// Evaluations done.
+    pub evaluations: u64,
+    /// Wall-clock seconds of the search and the export.
+    pub seconds: f64,
+    /// Evaluator threads.
+    pub threads: usize,
+    /// Final coverage in `[0, 1]`.
+    pub coverage: f64,
+    /// Filled cells.
+    pub filled: usize,
+    /// Total cells.
+    pub cells: usize,
+}
+
+/// Runs `spec` to completion into the prepared folder `out` on the in-process pool (the
+/// one code path of `run` and `sweep`, through [`results::run_into`] like the service).
+/// The archive export is written last, so a folder with it and a `coverage.csv` at the
+/// budget holds a finished run.
+pub fn execute(spec: ExperimentSpec, out: &Path, threads: usize) -> anyhow::Result<Finished> {
+    let mut experiment = Experiment::new(spec.clone())?;
+    let mut pool = LocalPool::new(threads);
     tracing::info!(
         env = %spec.env, algo = %spec.algo, evals = spec.evals, seed = spec.seed,
         threads = pool.threads(), out = %out.display(), "starting experiment"
     );
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = results::run_into(&mut experiment, &mut pool, &out, &mut progress);
+    let outcome = results::run_into(&mut experiment, &mut pool, out, &mut progress);
     progress.finish();
     outcome?;
-    let seconds = started.elapsed().as_secs_f64();
     let archive = experiment.archive();
-    println!(
-        "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
-        experiment.evaluations(),
-        seconds,
-        experiment.evaluations() as f64 / seconds.max(1e-9),
-        pool.threads(),
-        100.0 * archive.coverage(),
-        archive.filled_count(),
-        archive.cell_count(),
-        out.display()
-    );
-    Ok(())
+    Ok(Finished {
+        evaluations: experiment.evaluations(),
+        seconds: started.elapsed().as_secs_f64(),
+        threads: pool.threads(),
+        coverage: archive.coverage(),
+        filled: archive.filled_count(),
+        cells: archive.cell_count(),
+    })
 }
