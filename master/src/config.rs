@@ -11,6 +11,9 @@ use std::str::FromStr;
 use poms_envs::EnvKind;
 use serde::{Deserialize, Serialize};
 
+pub use crate::manifold::LatentCovariance;
+use crate::manifold::train::TrainConfig;
+
 /// The search algorithms (one operator each; see [`crate::operators`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Algo {
@@ -23,11 +26,36 @@ pub enum Algo {
     /// Random search: fresh Glorot-normal policies.
     #[serde(rename = "ps-glorot")]
     PsGlorot,
+    /// Policy Manifold Search: AE latent mutation scaled by the decoder Jacobian, with
+    /// region-based mixing.
+    #[serde(rename = "poms")]
+    Poms,
+    /// PoMS ablation: latent noise from the spread of the archive's codes, no Jacobian.
+    #[serde(rename = "poms-no-jacobian")]
+    PomsNoJacobian,
+    /// PoMS with PCA in place of the autoencoder.
+    #[serde(rename = "poms-pca")]
+    PomsPca,
+    /// MAP-Elites with the Iso+LineDD (directional) variation.
+    #[serde(rename = "mape-isolinedd")]
+    MapeIsoLineDd,
+    /// Data-driven encoding MAP-Elites (UCB1 over reconstruction crossover and direct operators).
+    #[serde(rename = "dde")]
+    Dde,
 }
 
 impl Algo {
     /// Every algorithm, in a stable order.
-    pub const ALL: &'static [Algo] = &[Algo::MapeIso, Algo::PsUniform, Algo::PsGlorot];
+    pub const ALL: &'static [Algo] = &[
+        Algo::MapeIso,
+        Algo::MapeIsoLineDd,
+        Algo::Dde,
+        Algo::Poms,
+        Algo::PomsNoJacobian,
+        Algo::PomsPca,
+        Algo::PsUniform,
+        Algo::PsGlorot,
+    ];
 
     /// The name used on the command line and in specs.
     pub fn name(self) -> &'static str {
@@ -35,6 +63,11 @@ impl Algo {
             Algo::MapeIso => "mape-iso",
             Algo::PsUniform => "ps-uniform",
             Algo::PsGlorot => "ps-glorot",
+            Algo::Poms => "poms",
+            Algo::PomsNoJacobian => "poms-no-jacobian",
+            Algo::PomsPca => "poms-pca",
+            Algo::MapeIsoLineDd => "mape-isolinedd",
+            Algo::Dde => "dde",
         }
     }
 }
@@ -98,6 +131,95 @@ pub struct ExperimentSpec {
     /// Standard deviation of the isotropic parameter-space mutation θ + N(0, σ² I)
     /// (paper, MAPE-Iso: 0.1).
     pub sigma: f64,
+    /// Manifold hyperparameters (poms, poms-no-jacobian, poms-pca, dde); absent in older
+    /// specs, which then get the defaults.
+    #[serde(default)]
+    pub manifold: ManifoldConfig,
+}
+
+/// The paper's per-environment PoMS values (Appendix B): (hidden, latent, σ_Θ).
+/// Adding an environment is one line here.
+pub fn paper_manifold(env: EnvKind) -> (usize, usize, f64) {
+    match env {
+        EnvKind::Striker2d => (100, 50, 0.1),
+        // When the other environments land: BipedalWalker => (100, 50, 0.1),
+        // BipedalKicker => (100, 100, 0.01), PandaStriker => (100, 50, 0.5).
+    }
+}
+
+/// Hyperparameters of the learned manifold and of the latent mutation.
+///
+/// σ_Θ (`sigma_theta`) is used in two ways, as in the authors' code: as a **variance** in
+/// the latent covariance (Σ_Z = Jᵀ (σ_Θ I) J for `paper`, σ_Θ (JᵀJ)⁻¹ for `pinv`), and as a
+/// **standard deviation** in PoMS's parameter-space branch θ + N(0, σ_Θ² I).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ManifoldConfig {
+    /// Hidden width of each AE side (paper: 100).
+    pub hidden_size: usize,
+    /// Latent size M of the AE or PCA; absent = the env's paper value.
+    pub latent_size: Option<usize>,
+    /// σ_Θ (variance in Σ_Z, standard deviation in parameter space); absent = the env's
+    /// paper value.
+    pub sigma_theta: Option<f64>,
+    /// `paper` (Σ_Z = Jᵀ σ_Θ J) or `pinv` (Σ_Z = σ_Θ (JᵀJ)⁻¹).
+    pub latent_covariance: LatentCovariance,
+    /// Adam learning rate (paper: 1e-5).
+    pub learning_rate: f64,
+    /// Upper bound on epochs per refit (paper: 20,000).
+    pub max_epochs: u64,
+    /// Minibatch size (paper: 64).
+    pub batch_size: usize,
+    /// Early stopping: number of recent held-out losses a line is fitted to (paper: 100).
+    pub stop_window: usize,
+    /// Early stopping: stop once that slope is at or above this (0 = no longer falling).
+    pub stop_slope: f64,
+    /// Share of the archive held out for early stopping (paper: 0.3).
+    pub test_share: f64,
+}
+
+impl Default for ManifoldConfig {
+    /// The measured default schedule (see README "Manifold training"): lr 1e-3, ≤ 300 epochs.
+    fn default() -> Self {
+        Self {
+            hidden_size: 100,
+            latent_size: None,
+            sigma_theta: None,
+            latent_covariance: LatentCovariance::Paper,
+            learning_rate: 1e-3,
+            max_epochs: 300,
+            batch_size: 64,
+            stop_window: 100,
+            stop_slope: 0.0,
+            test_share: 0.3,
+        }
+    }
+}
+
+impl ManifoldConfig {
+    /// The paper's schedule: lr 1e-5 for up to 20,000 epochs.
+    pub fn paper_schedule() -> Self {
+        Self {
+            learning_rate: 1e-5,
+            max_epochs: 20_000,
+            ..Self::default()
+        }
+    }
+}
+
+/// A [`ManifoldConfig`] with the env's defaults filled in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ManifoldSettings {
+    /// Hidden width.
+    pub hidden_size: usize,
+    /// Latent size.
+    pub latent_size: usize,
+    /// σ_Θ (see [`ManifoldConfig`]).
+    pub sigma_theta: f64,
+    /// Latent covariance mode.
+    pub latent_covariance: LatentCovariance,
+    /// Training schedule.
+    pub train: TrainConfig,
 }
 
 impl ExperimentSpec {
@@ -113,6 +235,27 @@ impl ExperimentSpec {
             iterations_per_loop: 100,
             batch_size: 200,
             sigma: 0.1,
+            manifold: ManifoldConfig::default(),
+        }
+    }
+
+    /// The manifold hyperparameters with the env's paper values for what is unset.
+    pub fn manifold_settings(&self) -> ManifoldSettings {
+        let (_, latent, sigma) = paper_manifold(self.env);
+        let m = &self.manifold;
+        ManifoldSettings {
+            hidden_size: m.hidden_size,
+            latent_size: m.latent_size.unwrap_or(latent),
+            sigma_theta: m.sigma_theta.unwrap_or(sigma),
+            latent_covariance: m.latent_covariance,
+            train: TrainConfig {
+                learning_rate: m.learning_rate,
+                max_epochs: m.max_epochs,
+                batch_size: m.batch_size,
+                window: m.stop_window,
+                stop_slope: m.stop_slope,
+                test_share: m.test_share,
+            },
         }
     }
 
@@ -128,8 +271,58 @@ impl ExperimentSpec {
                 problem: format!("must be a finite number above 0 (got {})", self.sigma),
             });
         }
+        self.validate_manifold()
+    }
+
+    fn validate_manifold(&self) -> Result<(), SpecError> {
+        let m = &self.manifold;
+        let settings = self.manifold_settings();
+        let params = self.env.spec().param_count();
+        positive("manifold.hidden_size", m.hidden_size as u64)?;
+        positive("manifold.latent_size", settings.latent_size as u64)?;
+        if settings.latent_size >= params {
+            return Err(SpecError {
+                field: "manifold.latent_size",
+                problem: format!(
+                    "must be below the policy's {params} parameters (got {})",
+                    settings.latent_size
+                ),
+            });
+        }
+        finite_positive("manifold.sigma_theta", settings.sigma_theta)?;
+        finite_positive("manifold.learning_rate", m.learning_rate)?;
+        positive("manifold.max_epochs", m.max_epochs)?;
+        positive("manifold.batch_size", m.batch_size as u64)?;
+        if m.stop_window < 2 {
+            return Err(SpecError {
+                field: "manifold.stop_window",
+                problem: format!("must be at least 2 to fit a slope (got {})", m.stop_window),
+            });
+        }
+        if !m.stop_slope.is_finite() {
+            return Err(SpecError {
+                field: "manifold.stop_slope",
+                problem: format!("must be finite (got {})", m.stop_slope),
+            });
+        }
+        if !(m.test_share > 0.0 && m.test_share < 1.0) {
+            return Err(SpecError {
+                field: "manifold.test_share",
+                problem: format!("must be strictly between 0 and 1 (got {})", m.test_share),
+            });
+        }
         Ok(())
     }
+}
+
+fn finite_positive(field: &'static str, value: f64) -> Result<(), SpecError> {
+    if !(value.is_finite() && value > 0.0) {
+        return Err(SpecError {
+            field,
+            problem: format!("must be a finite number above 0 (got {value})"),
+        });
+    }
+    Ok(())
 }
 
 fn positive(field: &'static str, value: u64) -> Result<(), SpecError> {
@@ -186,6 +379,33 @@ mod tests {
         let mut zero_batch = spec();
         zero_batch.batch_size = 0;
         assert_eq!(zero_batch.validate().expect_err("zero").field, "batch_size");
+    }
+
+    #[test]
+    fn manifold_fields_are_validated_by_name_and_old_specs_parse() {
+        let mut bad = spec();
+        bad.manifold.latent_size = Some(0);
+        assert_eq!(bad.validate().expect_err("zero").field, "manifold.latent_size");
+        bad.manifold.latent_size = Some(100_000);
+        assert_eq!(bad.validate().expect_err("too big").field, "manifold.latent_size");
+        let mut bad = spec();
+        bad.manifold.sigma_theta = Some(-1.0);
+        assert_eq!(bad.validate().expect_err("neg").field, "manifold.sigma_theta");
+        let mut bad = spec();
+        bad.manifold.test_share = 1.0;
+        assert_eq!(bad.validate().expect_err("share").field, "manifold.test_share");
+        let mut bad = spec();
+        bad.manifold.learning_rate = f64::NAN;
+        assert_eq!(bad.validate().expect_err("lr").field, "manifold.learning_rate");
+        let old = "env = \"striker2d\"\nalgo = \"mape-iso\"\nseed = 1\ntask_seed = 1\nevals = 10\n\
+                   initial_population = 5\niterations_per_loop = 2\nbatch_size = 5\nsigma = 0.1\n";
+        let parsed: ExperimentSpec = toml::from_str(old).expect("old spec parses");
+        assert_eq!(parsed.manifold, ManifoldConfig::default());
+        let settings = parsed.manifold_settings();
+        assert_eq!((settings.latent_size, settings.sigma_theta), (50, 0.1));
+        let partial: ExperimentSpec =
+            toml::from_str(&format!("{old}[manifold]\nlatent_covariance = \"pinv\"\n")).expect("parses");
+        assert_eq!(partial.manifold.latent_covariance, LatentCovariance::Pinv);
     }
 
     #[test]

@@ -8,6 +8,8 @@
 //! - [`driver`]: the paper's schedule (initial population, loops of iterations, refits),
 //!   applying results to the archive in candidate order so runs are a pure function of
 //!   their spec and seed.
+//! - [`manifold`]: the autoencoder (burn), PCA, the analytic decoder Jacobian and the
+//!   Jacobian-scaled latent sampling of PoMS.
 //! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
 //! - [`output`]: `coverage.csv` and the archive export.
 
@@ -15,6 +17,8 @@ pub mod archive;
 pub mod config;
 pub mod driver;
 pub mod evaluator;
+pub mod manifold;
 pub mod operators;
 pub mod output;
+pub mod presets;
 pub mod rng;

@@ -7,7 +7,8 @@ use anyhow::{Context, bail};
 use clap::Args;
 use poms_envs::EnvKind;
 use poms_master::archive::{GridArchive, Insertion};
-use poms_master::config::{Algo, ExperimentSpec};
+use poms_master::config::{Algo, ExperimentSpec, LatentCovariance};
+use poms_master::presets;
 use poms_master::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use poms_master::evaluator::LocalPool;
 use poms_master::operators::Candidate;
@@ -15,22 +16,30 @@ use poms_master::output::{ArchiveFiles, CoverageCsv, write_archive};
 
 use super::progress::Progress;
 
-/// Flags of `run`; the numbers default to the paper's schedule.
+/// Flags of `run`. The spec starts from `--preset` or `--config` if given (else the paper's
+/// schedule with the measured manifold defaults); every flag given explicitly overrides it.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Environment: striker2d.
-    #[arg(long, default_value = "striker2d")]
-    env: EnvKind,
-    /// Search algorithm: mape-iso, ps-uniform, ps-glorot.
-    #[arg(long, default_value = "mape-iso")]
-    algo: Algo,
-    /// Total evaluation budget, initial population included (paper: 1,000,000).
-    #[arg(long, default_value_t = 1_000_000)]
-    evals: u64,
-    /// Seed of the search's random streams.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Seed of the task instance (terrain, pushes); defaults to --seed.
+    /// Start from an embedded preset, e.g. striker2d-poms (files in deploy/experiments/).
+    #[arg(long, conflicts_with = "config")]
+    preset: Option<String>,
+    /// Start from an experiment spec TOML file (same format as the presets and spec.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Environment: striker2d [default: striker2d].
+    #[arg(long)]
+    env: Option<EnvKind>,
+    /// Search algorithm: mape-iso, mape-isolinedd, dde, poms, poms-no-jacobian, poms-pca,
+    /// ps-uniform, ps-glorot [default: mape-iso].
+    #[arg(long)]
+    algo: Option<Algo>,
+    /// Total evaluation budget, initial population included [default: 1,000,000].
+    #[arg(long)]
+    evals: Option<u64>,
+    /// Seed of the search's random streams [default: 0].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Seed of the task instance (terrain, pushes) [default: --seed].
     #[arg(long)]
     task_seed: Option<u64>,
     /// Results folder [default: results/ENV-ALGO-seedSEED].
@@ -42,33 +51,98 @@ pub struct RunArgs {
     /// Evaluator threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    /// Size of the initial U(-1, 1) population.
-    #[arg(long, default_value_t = 2000)]
-    initial_population: u64,
-    /// Iterations per loop (manifold methods refit between loops).
-    #[arg(long, default_value_t = 100)]
-    iterations_per_loop: u64,
-    /// Evaluations per iteration.
-    #[arg(long, default_value_t = 200)]
-    batch_size: u64,
-    /// Standard deviation of parameter-space mutation (mape-iso).
-    #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
-    sigma: f64,
+    /// Size of the initial U(-1, 1) population [default: 2000].
+    #[arg(long)]
+    initial_population: Option<u64>,
+    /// Iterations per loop; manifold methods refit between loops [default: 100].
+    #[arg(long)]
+    iterations_per_loop: Option<u64>,
+    /// Evaluations per iteration [default: 200].
+    #[arg(long)]
+    batch_size: Option<u64>,
+    /// Standard deviation of mape-iso's parameter-space mutation [default: 0.1].
+    #[arg(long, allow_negative_numbers = true)]
+    sigma: Option<f64>,
+    /// σ_Θ of the PoMS family: a variance in Σ_Z, a standard deviation in parameter space
+    /// [default: the env's paper value].
+    #[arg(long, allow_negative_numbers = true)]
+    sigma_theta: Option<f64>,
+    /// Latent covariance: paper (Σ_Z = Jᵀ σ_Θ J) or pinv (Σ_Z = σ_Θ (JᵀJ)⁻¹) [default: paper].
+    #[arg(long)]
+    latent_covariance: Option<LatentCovariance>,
+    /// AE/PCA latent size [default: the env's paper value].
+    #[arg(long)]
+    latent_size: Option<usize>,
+    /// AE hidden width [default: 100].
+    #[arg(long)]
+    hidden_size: Option<usize>,
+    /// AE Adam learning rate [default: 1e-3; paper 1e-5].
+    #[arg(long)]
+    ae_learning_rate: Option<f64>,
+    /// AE epochs per refit, at most [default: 300; paper 20,000].
+    #[arg(long)]
+    ae_max_epochs: Option<u64>,
 }
 
 impl RunArgs {
-    fn spec(&self) -> ExperimentSpec {
-        ExperimentSpec {
-            env: self.env,
-            algo: self.algo,
-            seed: self.seed,
-            task_seed: self.task_seed.unwrap_or(self.seed),
-            evals: self.evals,
-            initial_population: self.initial_population,
-            iterations_per_loop: self.iterations_per_loop,
-            batch_size: self.batch_size,
-            sigma: self.sigma,
+    fn spec(&self) -> anyhow::Result<ExperimentSpec> {
+        let mut spec = if let Some(name) = &self.preset {
+            presets::load(name)?
+        } else if let Some(path) = &self.config {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            presets::parse(&path.display().to_string(), &text)?
+        } else {
+            ExperimentSpec::paper(EnvKind::Striker2d, Algo::MapeIso, 1_000_000, 0)
+        };
+        if let Some(v) = self.env {
+            spec.env = v;
         }
+        if let Some(v) = self.algo {
+            spec.algo = v;
+        }
+        if let Some(v) = self.evals {
+            spec.evals = v;
+        }
+        if let Some(v) = self.seed {
+            spec.seed = v;
+            spec.task_seed = v;
+        }
+        if let Some(v) = self.task_seed {
+            spec.task_seed = v;
+        }
+        if let Some(v) = self.initial_population {
+            spec.initial_population = v;
+        }
+        if let Some(v) = self.iterations_per_loop {
+            spec.iterations_per_loop = v;
+        }
+        if let Some(v) = self.batch_size {
+            spec.batch_size = v;
+        }
+        if let Some(v) = self.sigma {
+            spec.sigma = v;
+        }
+        let m = &mut spec.manifold;
+        if let Some(v) = self.sigma_theta {
+            m.sigma_theta = Some(v);
+        }
+        if let Some(v) = self.latent_covariance {
+            m.latent_covariance = v;
+        }
+        if let Some(v) = self.latent_size {
+            m.latent_size = Some(v);
+        }
+        if let Some(v) = self.hidden_size {
+            m.hidden_size = v;
+        }
+        if let Some(v) = self.ae_learning_rate {
+            m.learning_rate = v;
+        }
+        if let Some(v) = self.ae_max_epochs {
+            m.max_epochs = v;
+        }
+        Ok(spec)
     }
 }
 
@@ -91,7 +165,7 @@ impl Observer for Fanout<'_> {
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let spec = args.spec();
+    let spec = args.spec()?;
     let mut experiment = Experiment::new(spec.clone())?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))

@@ -5,13 +5,23 @@
 //! (`refit`). The driver owns the schedule and the archive; operators own nothing but
 //! their own model state. Randomness is always passed in, never global.
 
+pub mod dde;
 mod mape_iso;
+pub mod mape_isolinedd;
+pub mod poms;
+mod poms_no_jacobian;
+mod poms_pca;
 mod ps_glorot;
 mod ps_uniform;
 pub mod sampling;
 pub mod selection;
 
+pub use dde::Dde;
 pub use mape_iso::MapeIso;
+pub use mape_isolinedd::MapeIsoLineDd;
+pub use poms::LatentSearch;
+pub use poms_no_jacobian::poms_no_jacobian;
+pub use poms_pca::poms_pca;
 pub use ps_glorot::PsGlorot;
 pub use ps_uniform::PsUniform;
 
@@ -96,5 +106,75 @@ pub fn build(spec: &ExperimentSpec) -> Box<dyn Operator> {
         Algo::MapeIso => Box::new(MapeIso::new(spec.sigma as f32, shape)),
         Algo::PsUniform => Box::new(PsUniform::new(shape)),
         Algo::PsGlorot => Box::new(PsGlorot::new(shape)),
+        Algo::MapeIsoLineDd => Box::new(MapeIsoLineDd::new(
+            shape,
+            mape_isolinedd::ISO_SIGMA,
+            mape_isolinedd::LINE_SIGMA,
+        )),
+        Algo::Poms => Box::new(LatentSearch::poms(shape, spec.manifold_settings())),
+        Algo::PomsNoJacobian => Box::new(poms_no_jacobian(shape, spec.manifold_settings())),
+        Algo::PomsPca => Box::new(poms_pca(shape, spec.manifold_settings())),
+        Algo::Dde => Box::new(Dde::new(shape, spec.manifold_settings())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::driver::Experiment;
+    use crate::evaluator::LocalPool;
+    use poms_envs::EnvKind;
+
+    /// A small schedule on striker2d: 3 loops after the initial population, a tiny AE.
+    fn small(algo: Algo, seed: u64) -> ExperimentSpec {
+        let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, algo, 400, seed);
+        spec.initial_population = 100;
+        spec.batch_size = 50;
+        spec.iterations_per_loop = 2;
+        spec.manifold.hidden_size = 16;
+        spec.manifold.latent_size = Some(4);
+        spec.manifold.max_epochs = 5;
+        spec.manifold.stop_window = 3;
+        spec
+    }
+
+    fn run(spec: ExperimentSpec) -> (Vec<(usize, Vec<f32>)>, Vec<Option<f64>>) {
+        let mut experiment = Experiment::new(spec).expect("valid");
+        let mut pool = LocalPool::new(2);
+        let mut shares = Vec::new();
+        while let Some((record, _, _)) = experiment.step(&mut pool).expect("runs") {
+            shares.push(record.parameter_space_share);
+            if record.loop_index >= 1 && record.iteration == 2 {
+                // The first iteration after the initial population opens loop 1 with a refit.
+                let learns = !matches!(
+                    experiment.spec().algo,
+                    Algo::MapeIso | Algo::MapeIsoLineDd | Algo::PsUniform | Algo::PsGlorot
+                );
+                assert_eq!(record.refit.is_some(), learns, "{}", experiment.spec().algo);
+            }
+        }
+        let archive = experiment.archive();
+        let cells = archive
+            .filled_cells()
+            .iter()
+            .map(|c| (*c, archive.get(*c).map(|e| e.params.clone()).unwrap_or_default()))
+            .collect();
+        (cells, shares)
+    }
+
+    #[test]
+    fn every_algorithm_runs_end_to_end_and_is_deterministic() {
+        for algo in Algo::ALL {
+            let (first, shares) = run(small(*algo, 11));
+            let (second, _) = run(small(*algo, 11));
+            assert!(first.len() > 1, "{algo}: {} cells", first.len());
+            assert!(first == second, "{algo}: two runs with one seed differ");
+            if matches!(algo, Algo::Poms | Algo::PomsPca | Algo::PomsNoJacobian) {
+                // Region-based mixing: some children in latent space, some in parameter space.
+                let mixed: Vec<f64> = shares.iter().flatten().copied().collect();
+                assert!(mixed.iter().any(|s| *s < 1.0), "{algo}: no latent children {mixed:?}");
+                assert!(mixed.iter().any(|s| *s > 0.0), "{algo}: no parameter children {mixed:?}");
+            }
+        }
     }
 }

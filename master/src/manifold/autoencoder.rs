@@ -1,0 +1,266 @@
+//! The policy autoencoder: P → H (ELU) → M (linear) → H (ELU) → P (linear).
+//!
+//! The weights live here as plain f32 arrays (Linear layout `[in, out]`, as burn stores
+//! them), so encoding, decoding and the decoder Jacobian at mutation time are plain Rust
+//! with no autodiff graph. Training copies them into a burn module on the ndarray backend
+//! with autodiff ([`super::train`]) and copies the result back, so weights carry over from
+//! one refit to the next.
+
+use rand::RngExt;
+
+use super::Manifold;
+use super::linalg::Matrix;
+use crate::rng::ChaCha8Rng;
+
+/// One dense layer, `y = x W + b` with `W` stored `[inputs, outputs]` row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    /// Input width.
+    pub inputs: usize,
+    /// Output width.
+    pub outputs: usize,
+    /// `inputs * outputs` weights, row-major `[in, out]`.
+    pub weight: Vec<f32>,
+    /// `outputs` biases.
+    pub bias: Vec<f32>,
+}
+
+impl Dense {
+    /// Weights and biases from U(-k, k), k = 1/√inputs (the usual default initialisation),
+    /// drawn from `rng` so the network is a function of the experiment seed.
+    pub fn random(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng) -> Self {
+        let k = 1.0 / (inputs as f32).sqrt();
+        let weight = (0..inputs * outputs)
+            .map(|_| rng.random_range(-k..k))
+            .collect();
+        let bias = (0..outputs).map(|_| rng.random_range(-k..k)).collect();
+        Self {
+            inputs,
+            outputs,
+            weight,
+            bias,
+        }
+    }
+
+    /// `x W + b` in f64 accumulation.
+    pub fn forward(&self, x: &[f64]) -> Vec<f64> {
+        let mut y: Vec<f64> = self.bias.iter().map(|b| f64::from(*b)).collect();
+        for (i, xi) in x.iter().enumerate() {
+            if *xi == 0.0 {
+                continue;
+            }
+            let row = &self.weight[i * self.outputs..(i + 1) * self.outputs];
+            for (yo, w) in y.iter_mut().zip(row) {
+                *yo += xi * f64::from(*w);
+            }
+        }
+        y
+    }
+}
+
+/// ELU with α = 1.
+pub fn elu(x: f64) -> f64 {
+    if x > 0.0 { x } else { x.exp_m1() }
+}
+
+/// Derivative of [`elu`].
+pub fn elu_derivative(x: f64) -> f64 {
+    if x > 0.0 { 1.0 } else { x.exp() }
+}
+
+/// The autoencoder's four layers and a cache for the decoder Jacobian.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Autoencoder {
+    /// Encoder hidden layer, P → H.
+    pub enc_hidden: Dense,
+    /// Encoder bottleneck, H → M (linear).
+    pub enc_latent: Dense,
+    /// Decoder hidden layer, M → H.
+    pub dec_hidden: Dense,
+    /// Decoder output, H → P (linear).
+    pub dec_out: Dense,
+    /// `W_out W_outᵀ` (H × H), so that JᵀJ costs O(H²M) instead of O(PHM) per child.
+    out_gram: Matrix,
+}
+
+impl Autoencoder {
+    /// A randomly initialised autoencoder for `params`-long policies.
+    pub fn new(params: usize, hidden: usize, latent: usize, rng: &mut ChaCha8Rng) -> Self {
+        let enc_hidden = Dense::random(params, hidden, rng);
+        let enc_latent = Dense::random(hidden, latent, rng);
+        let dec_hidden = Dense::random(latent, hidden, rng);
+        let dec_out = Dense::random(hidden, params, rng);
+        Self::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out)
+    }
+
+    /// Assembles an autoencoder from its layers (after training, say).
+    pub fn from_layers(enc_hidden: Dense, enc_latent: Dense, dec_hidden: Dense, dec_out: Dense) -> Self {
+        let out_gram = output_gram(&dec_out);
+        Self {
+            enc_hidden,
+            enc_latent,
+            dec_hidden,
+            dec_out,
+            out_gram,
+        }
+    }
+
+    /// Hidden width.
+    pub fn hidden_size(&self) -> usize {
+        self.enc_hidden.outputs
+    }
+
+    /// Decoder pre-activations `z W3 + b3`.
+    fn decoder_pre(&self, z: &[f64]) -> Vec<f64> {
+        self.dec_hidden.forward(z)
+    }
+
+    /// The Jacobian by the explicit product J = W4ᵀ diag(elu'(W3ᵀz+b3)) W3ᵀ, P × M
+    /// (O(PHM); [`Manifold::jtj`] avoids forming it).
+    pub fn decoder_jacobian(&self, z: &[f64]) -> Matrix {
+        let pre = self.decoder_pre(z);
+        let (m, h, p) = (self.dec_hidden.inputs, self.hidden_size(), self.dec_out.outputs);
+        let mut jac = Matrix::zeros(p, m);
+        // J[p][m] = Σ_h W4[h, p] a_h W3[m, h]
+        for hi in 0..h {
+            let a = elu_derivative(pre[hi]);
+            let col: Vec<f64> = (0..m)
+                .map(|mi| a * f64::from(self.dec_hidden.weight[mi * h + hi]))
+                .collect();
+            let w4 = &self.dec_out.weight[hi * p..(hi + 1) * p];
+            for (pi, w) in w4.iter().enumerate() {
+                let w = f64::from(*w);
+                let row = &mut jac.data[pi * m..(pi + 1) * m];
+                for (r, c) in row.iter_mut().zip(&col) {
+                    *r += w * c;
+                }
+            }
+        }
+        jac
+    }
+}
+
+fn output_gram(dec_out: &Dense) -> Matrix {
+    let (h, p) = (dec_out.inputs, dec_out.outputs);
+    let mut g = Matrix::zeros(h, h);
+    for i in 0..h {
+        let wi = &dec_out.weight[i * p..(i + 1) * p];
+        for j in i..h {
+            let wj = &dec_out.weight[j * p..(j + 1) * p];
+            let v: f64 = wi.iter().zip(wj).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum();
+            *g.at_mut(i, j) = v;
+            *g.at_mut(j, i) = v;
+        }
+    }
+    g
+}
+
+impl Manifold for Autoencoder {
+    fn latent_size(&self) -> usize {
+        self.enc_latent.outputs
+    }
+
+    fn param_size(&self) -> usize {
+        self.enc_hidden.inputs
+    }
+
+    fn encode(&self, params: &[f32]) -> Vec<f64> {
+        let x: Vec<f64> = params.iter().map(|v| f64::from(*v)).collect();
+        let h: Vec<f64> = self.enc_hidden.forward(&x).into_iter().map(elu).collect();
+        self.enc_latent.forward(&h)
+    }
+
+    fn decode(&self, z: &[f64]) -> Vec<f32> {
+        let h: Vec<f64> = self.decoder_pre(z).into_iter().map(elu).collect();
+        self.dec_out.forward(&h).into_iter().map(|v| v as f32).collect()
+    }
+
+    fn jacobian(&self, z: &[f64]) -> Matrix {
+        self.decoder_jacobian(z)
+    }
+
+    /// JᵀJ = B G Bᵀ with B = W3 diag(elu'(pre)) (M × H) and G = W4 W4ᵀ cached.
+    fn jtj(&self, z: &[f64]) -> Matrix {
+        let pre = self.decoder_pre(z);
+        let (m, h) = (self.dec_hidden.inputs, self.hidden_size());
+        let a: Vec<f64> = pre.iter().map(|v| elu_derivative(*v)).collect();
+        let mut b = Matrix::zeros(m, h);
+        for mi in 0..m {
+            for hi in 0..h {
+                *b.at_mut(mi, hi) = f64::from(self.dec_hidden.weight[mi * h + hi]) * a[hi];
+            }
+        }
+        // BG (M × H)
+        let mut bg = Matrix::zeros(m, h);
+        for mi in 0..m {
+            let brow = &b.data[mi * h..(mi + 1) * h];
+            let out = &mut bg.data[mi * h..(mi + 1) * h];
+            for (k, bk) in brow.iter().enumerate() {
+                let grow = &self.out_gram.data[k * h..(k + 1) * h];
+                for (o, g) in out.iter_mut().zip(grow) {
+                    *o += bk * g;
+                }
+            }
+        }
+        let mut jtj = Matrix::zeros(m, m);
+        for i in 0..m {
+            let bgi = &bg.data[i * h..(i + 1) * h];
+            for j in i..m {
+                let bj = &b.data[j * h..(j + 1) * h];
+                let v: f64 = bgi.iter().zip(bj).map(|(x, y)| x * y).sum();
+                *jtj.at_mut(i, j) = v;
+                *jtj.at_mut(j, i) = v;
+            }
+        }
+        jtj
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{Stream, stream};
+
+    fn small() -> Autoencoder {
+        Autoencoder::new(40, 12, 5, &mut stream(5, Stream::Manifold))
+    }
+
+    #[test]
+    fn jacobian_matches_central_finite_differences() {
+        let ae = small();
+        let z: Vec<f64> = ae.encode(&vec![0.3f32; 40]);
+        let jac = ae.jacobian(&z);
+        let eps = 1e-5;
+        let mut worst = 0.0f64;
+        for m in 0..5 {
+            let mut plus = z.clone();
+            plus[m] += eps;
+            let mut minus = z.clone();
+            minus[m] -= eps;
+            // Decode in f64 to keep the finite difference clean.
+            let dp = decode_f64(&ae, &plus);
+            let dm = decode_f64(&ae, &minus);
+            for p in 0..40 {
+                let fd = (dp[p] - dm[p]) / (2.0 * eps);
+                worst = worst.max((fd - jac.at(p, m)).abs());
+            }
+        }
+        assert!(worst < 1e-6, "max |J - FD| = {worst}");
+    }
+
+    fn decode_f64(ae: &Autoencoder, z: &[f64]) -> Vec<f64> {
+        let h: Vec<f64> = ae.decoder_pre(z).into_iter().map(elu).collect();
+        ae.dec_out.forward(&h)
+    }
+
+    #[test]
+    fn fast_jtj_equals_explicit_product() {
+        let ae = small();
+        let z = vec![0.2, -0.5, 1.0, 0.0, -2.0];
+        let explicit = ae.jacobian(&z).gram();
+        let fast = ae.jtj(&z);
+        for (a, b) in explicit.data.iter().zip(&fast.data) {
+            assert!((a - b).abs() < 1e-9 * (1.0 + a.abs()), "{a} vs {b}");
+        }
+    }
+}

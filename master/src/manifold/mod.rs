@@ -1,0 +1,241 @@
+//! Learned policy manifolds and sampling in their latent spaces.
+//!
+//! - [`autoencoder`]: the paper's AE (plain-Rust weights, encode/decode, analytic decoder
+//!   Jacobian) and [`train`] (burn, ndarray + autodiff);
+//! - [`pca`]: the linear alternative with the same interface;
+//! - [`linalg`]: Cholesky with a documented jitter and friends;
+//! - here: the [`Manifold`] interface and the Jacobian-scaled latent sampling of PoMS.
+//!
+//! ## σ_Θ: variance or standard deviation?
+//!
+//! Following the authors' code, σ_Θ enters the latent covariance as a **variance**:
+//! `paper`: Σ_Z = Jᵀ (σ_Θ I) J, `pinv`: Σ_Z = σ_Θ (JᵀJ)⁻¹ (so that J Σ_Z Jᵀ = σ_Θ × the
+//! projection onto the decoder's tangent space, i.e. decoded children have *variance* σ_Θ in
+//! every tangent direction), while the parameter-space mutation θ + N(0, σ_Θ² I) uses it as a
+//! **standard deviation**.
+
+pub mod autoencoder;
+pub mod linalg;
+pub mod pca;
+pub mod train;
+
+use serde::{Deserialize, Serialize};
+
+use linalg::{Matrix, cholesky, standard_normal};
+
+use crate::rng::ChaCha8Rng;
+
+/// An encoder/decoder pair over flat policy parameters.
+pub trait Manifold: Send + Sync + std::fmt::Debug {
+    /// Latent dimension M.
+    fn latent_size(&self) -> usize;
+    /// Parameter dimension P.
+    fn param_size(&self) -> usize;
+    /// z = E(θ).
+    fn encode(&self, params: &[f32]) -> Vec<f64>;
+    /// θ = D(z).
+    fn decode(&self, z: &[f64]) -> Vec<f32>;
+    /// ∂D/∂z at z, P × M.
+    fn jacobian(&self, z: &[f64]) -> Matrix;
+    /// JᵀJ at z, M × M (implementations may avoid forming J).
+    fn jtj(&self, z: &[f64]) -> Matrix {
+        self.jacobian(z).gram()
+    }
+    /// ‖θ − D(E(θ))‖².
+    fn reconstruction_error(&self, params: &[f32]) -> f64 {
+        let back = self.decode(&self.encode(params));
+        params
+            .iter()
+            .zip(&back)
+            .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
+            .sum()
+    }
+}
+
+/// How the latent covariance is derived from the decoder Jacobian.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LatentCovariance {
+    /// The paper's Σ_Z = Jᵀ (σ_Θ I) J.
+    #[default]
+    Paper,
+    /// Σ_Z = σ_Θ (JᵀJ)⁻¹: decoded children are, to first order, isotropic with variance
+    /// σ_Θ within the decoder's tangent space.
+    Pinv,
+}
+
+impl LatentCovariance {
+    /// The name used in specs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LatentCovariance::Paper => "paper",
+            LatentCovariance::Pinv => "pinv",
+        }
+    }
+}
+
+impl std::str::FromStr for LatentCovariance {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "paper" => Ok(Self::Paper),
+            "pinv" => Ok(Self::Pinv),
+            other => Err(format!("unknown latent covariance `{other}`; expected paper or pinv")),
+        }
+    }
+}
+
+impl std::fmt::Display for LatentCovariance {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The Σ_Z of `mode` at z, with σ_Θ as a variance (see the module docs).
+pub fn latent_covariance(
+    manifold: &dyn Manifold,
+    z: &[f64],
+    sigma_theta: f64,
+    mode: LatentCovariance,
+) -> Option<Matrix> {
+    let jtj = manifold.jtj(z);
+    match mode {
+        LatentCovariance::Paper => Some(jtj.scale(sigma_theta)),
+        LatentCovariance::Pinv => {
+            let c = cholesky(&jtj)?;
+            let m = jtj.rows;
+            // (LLᵀ)⁻¹ column by column: x = L⁻ᵀ L⁻¹ e_j.
+            let mut inv = Matrix::zeros(m, m);
+            for j in 0..m {
+                let mut e = vec![0.0; m];
+                e[j] = 1.0;
+                let y = forward_solve(&c.lower, &e);
+                let x = c.solve_upper(&y);
+                for i in 0..m {
+                    *inv.at_mut(i, j) = x[i];
+                }
+            }
+            Some(inv.scale(sigma_theta))
+        }
+    }
+}
+
+fn forward_solve(l: &Matrix, b: &[f64]) -> Vec<f64> {
+    let n = l.rows;
+    let mut x = vec![0.0; n];
+    for i in 0..n {
+        let s: f64 = (0..i).map(|k| l.at(i, k) * x[k]).sum();
+        x[i] = (b[i] - s) / l.at(i, i);
+    }
+    x
+}
+
+/// z' ~ N(z, Σ_Z) with Σ_Z of `mode`: one Cholesky factorisation and one triangular
+/// product (or solve, for `pinv`) per child. `None` if Σ_Z has non-finite entries.
+pub fn sample_latent(
+    manifold: &dyn Manifold,
+    z: &[f64],
+    sigma_theta: f64,
+    mode: LatentCovariance,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<f64>> {
+    let m = z.len();
+    let eps = standard_normal(m, rng);
+    let step = match mode {
+        LatentCovariance::Paper => {
+            let c = cholesky(&manifold.jtj(z).scale(sigma_theta))?;
+            c.mul(&eps)
+        }
+        LatentCovariance::Pinv => {
+            // Σ_Z = σ (LLᵀ)⁻¹ = (√σ L⁻ᵀ)(√σ L⁻ᵀ)ᵀ, so step = √σ L⁻ᵀ ε.
+            let c = cholesky(&manifold.jtj(z))?;
+            let s = sigma_theta.sqrt();
+            c.solve_upper(&eps).into_iter().map(|v| v * s).collect()
+        }
+    };
+    let out: Vec<f64> = z.iter().zip(&step).map(|(a, b)| a + b).collect();
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// z' ~ N(z, diag(variances)).
+pub fn sample_diagonal(z: &[f64], variances: &[f64], rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let eps = standard_normal(z.len(), rng);
+    z.iter()
+        .zip(variances)
+        .zip(eps)
+        .map(|((zi, v), e)| zi + v.max(0.0).sqrt() * e)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::autoencoder::Autoencoder;
+    use super::*;
+    use crate::rng::{Stream, stream};
+
+    fn sample_covariance(samples: &[Vec<f64>], centre: &[f64]) -> Matrix {
+        let m = centre.len();
+        let mut cov = Matrix::zeros(m, m);
+        for s in samples {
+            for i in 0..m {
+                for j in 0..m {
+                    *cov.at_mut(i, j) += (s[i] - centre[i]) * (s[j] - centre[j]);
+                }
+            }
+        }
+        cov.scale(1.0 / samples.len() as f64)
+    }
+
+    fn check_covariance(mode: LatentCovariance) {
+        let ae = Autoencoder::new(25, 10, 3, &mut stream(8, Stream::Manifold));
+        let z = vec![0.3, -0.2, 0.7];
+        let sigma = 0.1;
+        let want = latent_covariance(&ae, &z, sigma, mode).expect("finite");
+        let mut rng = stream(3, Stream::Operator);
+        let samples: Vec<Vec<f64>> = (0..40_000)
+            .map(|_| sample_latent(&ae, &z, sigma, mode, &mut rng).expect("finite"))
+            .collect();
+        let got = sample_covariance(&samples, &z);
+        let scale = want.mean_diagonal();
+        for i in 0..3 {
+            for j in 0..3 {
+                let (w, g) = (want.at(i, j), got.at(i, j));
+                // Standard error of a covariance entry at n = 40k is ≈ scale · √(2/n) ≈ 0.007·scale.
+                assert!(
+                    (w - g).abs() < 0.03 * scale,
+                    "{mode:?} Σ[{i},{j}]: want {w}, got {g} (scale {scale})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn samples_have_the_requested_covariance() {
+        check_covariance(LatentCovariance::Paper);
+        check_covariance(LatentCovariance::Pinv);
+    }
+
+    #[test]
+    fn pinv_makes_decoded_children_isotropic_in_the_tangent_space() {
+        let ae = Autoencoder::new(25, 10, 3, &mut stream(8, Stream::Manifold));
+        let z = vec![0.3, -0.2, 0.7];
+        let sigma = 0.04;
+        let cov = latent_covariance(&ae, &z, sigma, LatentCovariance::Pinv).expect("finite");
+        let j = ae.jacobian(&z);
+        // Jᵀ (J Σ_Z Jᵀ) J = σ JᵀJ  ⇔  J Σ_Z Jᵀ is σ × the tangent projection.
+        let jtj = j.gram();
+        let mut lhs = Matrix::zeros(3, 3);
+        for a in 0..3 {
+            for b in 0..3 {
+                *lhs.at_mut(a, b) = (0..3)
+                    .flat_map(|k| (0..3).map(move |l| (k, l)))
+                    .map(|(k, l)| jtj.at(a, k) * cov.at(k, l) * jtj.at(l, b))
+                    .sum();
+            }
+        }
+        for (x, y) in lhs.data.iter().zip(&jtj.data) {
+            assert!((x - sigma * y).abs() < 1e-6 * (1.0 + y.abs()), "{x} vs {}", sigma * y);
+        }
+    }
+}

@@ -1,0 +1,333 @@
+//! Training the autoencoder with burn (ndarray backend, autodiff).
+//!
+//! burn-ndarray is built without its `multi-threads` feature (the workspace disables
+//! default features), and matrixmultiply without threading, so every reduction runs in
+//! a fixed order on the calling thread: a refit is a pure function of the archive, the
+//! previous weights and the Manifold random stream.
+
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::activation::elu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::autoencoder::{Autoencoder, Dense};
+use crate::rng::ChaCha8Rng;
+
+/// Training schedule of one refit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainConfig {
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Upper bound on epochs.
+    pub max_epochs: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Early stopping: the number of most recent test losses a line is fitted to.
+    pub window: usize,
+    /// Early stopping: stop once that line's slope is at or above this value
+    /// (0 = "stops being negative").
+    pub stop_slope: f64,
+    /// Share of the archive held out as the test set.
+    pub test_share: f64,
+}
+
+/// What a refit did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainReport {
+    /// Epochs run.
+    pub epochs: u64,
+    /// Mean per-policy squared reconstruction error ‖θ − θ̂‖² on the held-out set after
+    /// the last epoch.
+    pub test_loss: f64,
+    /// The held-out loss after every epoch.
+    pub test_curve: Vec<f64>,
+}
+
+#[derive(Module, Debug)]
+struct Net {
+    enc_hidden: Linear,
+    enc_latent: Linear,
+    dec_hidden: Linear,
+    dec_out: Linear,
+}
+
+impl Net {
+    fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let h = elu(self.enc_hidden.forward(x), 1.0);
+        let z = self.enc_latent.forward(h);
+        self.decode(z)
+    }
+
+    fn decode(&self, z: Tensor<2>) -> Tensor<2> {
+        let h = elu(self.dec_hidden.forward(z), 1.0);
+        self.dec_out.forward(h)
+    }
+}
+
+/// The autodiff ndarray device training runs on.
+pub fn device() -> Device {
+    #[allow(deprecated)] // the design names burn-ndarray; see DESIGN §10
+    Device::ndarray().autodiff()
+}
+
+fn to_linear(layer: &Dense, device: &Device) -> Linear {
+    let weight = Tensor::<2>::from_data(
+        TensorData::new(layer.weight.clone(), [layer.inputs, layer.outputs]),
+        device,
+    );
+    let bias = Tensor::<1>::from_data(TensorData::new(layer.bias.clone(), [layer.outputs]), device);
+    Linear {
+        weight: Param::from_tensor(weight),
+        bias: Some(Param::from_tensor(bias)),
+    }
+}
+
+fn from_linear(layer: &Linear, shape: &Dense) -> Dense {
+    let weight = layer
+        .weight
+        .val()
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap_or_else(|_| shape.weight.clone());
+    let bias = layer
+        .bias
+        .as_ref()
+        .and_then(|b| b.val().into_data().try_into_vec::<f32>().ok())
+        .unwrap_or_else(|| shape.bias.clone());
+    Dense {
+        inputs: shape.inputs,
+        outputs: shape.outputs,
+        weight,
+        bias,
+    }
+}
+
+fn to_net(ae: &Autoencoder, device: &Device) -> Net {
+    Net {
+        enc_hidden: to_linear(&ae.enc_hidden, device),
+        enc_latent: to_linear(&ae.enc_latent, device),
+        dec_hidden: to_linear(&ae.dec_hidden, device),
+        dec_out: to_linear(&ae.dec_out, device),
+    }
+}
+
+fn from_net(net: &Net, like: &Autoencoder) -> Autoencoder {
+    Autoencoder::from_layers(
+        from_linear(&net.enc_hidden, &like.enc_hidden),
+        from_linear(&net.enc_latent, &like.enc_latent),
+        from_linear(&net.dec_hidden, &like.dec_hidden),
+        from_linear(&net.dec_out, &like.dec_out),
+    )
+}
+
+fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
+    let width = data.first().map_or(0, Vec::len);
+    let mut flat = Vec::with_capacity(rows.len() * width);
+    for r in rows {
+        flat.extend_from_slice(&data[*r]);
+    }
+    Tensor::<2>::from_data(TensorData::new(flat, [rows.len(), width]), device)
+}
+
+/// Mean over rows of the squared L2 reconstruction error.
+fn loss(net: &Net, x: Tensor<2>) -> Tensor<1> {
+    let rows = x.dims()[0].max(1);
+    let diff = net.forward(x.clone()) - x;
+    (diff.clone() * diff).sum().div_scalar(rows as f64)
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .ok()
+        .and_then(|v| v.first().copied())
+        .map_or(f64::NAN, f64::from)
+}
+
+/// The least-squares slope of `values` against their index.
+pub fn slope(values: &[f64]) -> f64 {
+    let n = values.len() as f64;
+    if values.len() < 2 {
+        return 0.0;
+    }
+    let mean_x = (n - 1.0) / 2.0;
+    let mean_y = values.iter().sum::<f64>() / n;
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for (i, y) in values.iter().enumerate() {
+        let dx = i as f64 - mean_x;
+        sxy += dx * (y - mean_y);
+        sxx += dx * dx;
+    }
+    sxy / sxx
+}
+
+/// Trains `ae` on `data` (one policy per row) with a fresh Adam optimiser, returning the
+/// trained weights and what happened. A random `test_share` of the rows is held out for
+/// early stopping; minibatch order is reshuffled every epoch from `rng`.
+pub fn train(
+    ae: &Autoencoder,
+    data: &[Vec<f32>],
+    config: &TrainConfig,
+    rng: &mut ChaCha8Rng,
+) -> (Autoencoder, TrainReport) {
+    let device = device();
+    let n = data.len();
+    let mut order: Vec<usize> = (0..n).collect();
+    shuffle(&mut order, rng);
+    let test_count = ((n as f64 * config.test_share).round() as usize).clamp(1, n.saturating_sub(1).max(1));
+    let (test_rows, train_rows) = order.split_at(test_count.min(n));
+    let mut train_rows = train_rows.to_vec();
+    if train_rows.is_empty() {
+        train_rows = test_rows.to_vec();
+    }
+    let test = rows_tensor(data, test_rows, &device);
+
+    let mut net = to_net(ae, &device);
+    let mut optimiser = AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_epsilon(1e-8)
+        .init();
+    let mut curve = Vec::new();
+    let mut epochs = 0;
+    while epochs < config.max_epochs {
+        shuffle(&mut train_rows, rng);
+        for batch in train_rows.chunks(config.batch_size.max(1)) {
+            let x = rows_tensor(data, batch, &device);
+            let l = loss(&net, x);
+            let grads = GradientsParams::from_grads(l.backward(), &net);
+            net = optimiser.step(config.learning_rate, net, grads);
+        }
+        epochs += 1;
+        curve.push(scalar(loss(&net, test.clone()).detach()));
+        if curve.len() >= config.window.max(2)
+            && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope
+        {
+            break;
+        }
+    }
+    let trained = from_net(&net, ae);
+    let report = TrainReport {
+        epochs,
+        test_loss: curve.last().copied().unwrap_or(f64::NAN),
+        test_curve: curve,
+    };
+    (trained, report)
+}
+
+/// Fisher-Yates with the Manifold stream.
+fn shuffle(items: &mut [usize], rng: &mut ChaCha8Rng) {
+    use rand::RngExt;
+    for i in (1..items.len()).rev() {
+        let j = rng.random_range(0..=i);
+        items.swap(i, j);
+    }
+}
+
+/// The decoder Jacobian by burn autodiff: z repeated P times, `sum(D(Z) ⊙ I)` backward
+/// once; row p of the gradient is ∂D_p/∂z. A reference for tests and benchmarks.
+pub fn autodiff_jacobian(ae: &Autoencoder, z: &[f64]) -> Vec<Vec<f64>> {
+    let device = device();
+    let net = to_net(ae, &device);
+    let (m, p) = (z.len(), ae.dec_out.outputs);
+    let mut rep = Vec::with_capacity(m * p);
+    for _ in 0..p {
+        rep.extend(z.iter().map(|v| *v as f32));
+    }
+    let zt = Tensor::<2>::from_data(TensorData::new(rep, [p, m]), &device).require_grad();
+    let y = net.decode(zt.clone());
+    let mut eye = vec![0.0f32; p * p];
+    for i in 0..p {
+        eye[i * p + i] = 1.0;
+    }
+    let eye = Tensor::<2>::from_data(TensorData::new(eye, [p, p]), &device);
+    let grads = (y * eye).sum().backward();
+    let g = zt
+        .grad(&grads)
+        .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
+        .unwrap_or_default();
+    g.chunks(m.max(1))
+        .map(|row| row.iter().map(|v| f64::from(*v)).collect())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::manifold::Manifold;
+    use crate::rng::{Stream, stream};
+    use rand_distr::{Distribution, StandardNormal};
+
+    #[test]
+    fn analytic_jacobian_matches_burn_autodiff() {
+        let ae = Autoencoder::new(30, 16, 4, &mut stream(2, Stream::Manifold));
+        let z = vec![0.4, -1.2, 0.05, 0.9];
+        let analytic = ae.jacobian(&z);
+        let auto = autodiff_jacobian(&ae, &z);
+        let mut worst = 0.0f64;
+        for (p, row) in auto.iter().enumerate() {
+            for (m, v) in row.iter().enumerate() {
+                worst = worst.max((v - analytic.at(p, m)).abs());
+            }
+        }
+        assert_eq!(auto.len(), 30);
+        // f32 autodiff vs f64 analytic.
+        assert!(worst < 1e-5, "max |J_analytic - J_autodiff| = {worst}");
+    }
+
+    #[test]
+    fn slope_of_a_line() {
+        assert!((slope(&[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        assert!(slope(&[1.0, 1.0, 1.0]).abs() < 1e-12);
+    }
+
+    /// 3-dimensional nonlinear manifold embedded in 60 dimensions.
+    pub(crate) fn manifold_data(n: usize, seed: u64) -> Vec<Vec<f32>> {
+        let mut rng = stream(seed, Stream::Operator);
+        let basis: Vec<Vec<f32>> = (0..3)
+            .map(|_| (0..60).map(|_| StandardNormal.sample(&mut rng)).collect())
+            .collect();
+        (0..n)
+            .map(|_| {
+                let t: Vec<f32> = (0..3).map(|_| StandardNormal.sample(&mut rng)).collect();
+                (0..60)
+                    .map(|j| {
+                        0.3 * (t[0] * basis[0][j] + t[1] * basis[1][j] + (t[2] * basis[2][j]).sin())
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn held_out_error_falls_on_a_planted_manifold_and_is_deterministic() {
+        let data = manifold_data(600, 4);
+        let ae = Autoencoder::new(60, 32, 3, &mut stream(1, Stream::Manifold));
+        let config = TrainConfig {
+            learning_rate: 3e-3,
+            max_epochs: 60,
+            batch_size: 64,
+            window: 100,
+            stop_slope: 0.0,
+            test_share: 0.3,
+        };
+        let (trained, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+        let first = report.test_curve[0];
+        let last = report.test_loss;
+        // Baseline: variance of the data around its mean (what a constant would achieve).
+        let mean: Vec<f64> = (0..60)
+            .map(|j| data.iter().map(|r| f64::from(r[j])).sum::<f64>() / data.len() as f64)
+            .collect();
+        let var: f64 = data
+            .iter()
+            .map(|r| r.iter().zip(&mean).map(|(v, m)| (f64::from(*v) - m).powi(2)).sum::<f64>())
+            .sum::<f64>()
+            / data.len() as f64;
+        assert!(last < 0.2 * first, "test loss {first} -> {last}");
+        assert!(last < 0.1 * var, "test loss {last} vs data variance {var}");
+        let (again, report2) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+        assert_eq!(report, report2);
+        assert_eq!(trained, again);
+    }
+}

@@ -1,0 +1,212 @@
+//! DDE: data-driven encoding MAP-Elites (Gaier, Asteroth & Mouret 2020), as the PoMS
+//! paper ran it: the same AE as PoMS, three variation operators and a UCB1 bandit that
+//! picks, per iteration, the mix in which they are used, rewarded by the share of that
+//! iteration's children inserted into the archive.
+//!
+//! Operators (DESIGN §6; all σ are standard deviations):
+//! - reconstruction crossover: θ + α (D(E(θ)) − θ), α ~ U(0, 1) — a line crossover between
+//!   the elite and its reconstruction (marked `LatentSpace`: it goes through the AE);
+//! - Iso+LineDD with σ_iso = 0.003, σ_line = 0.1;
+//! - Gaussian: θ + N(0, 0.003² I).
+
+use poms_envs::PolicyShape;
+use rand::RngExt;
+
+use super::mape_isolinedd::{iso_line_dd, other_elite};
+use super::poms::{LearnedManifold, ManifoldKind};
+use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
+use crate::archive::{GridArchive, Insertion};
+use crate::config::ManifoldSettings;
+use crate::rng::ChaCha8Rng;
+
+/// σ_iso of DDE's Iso+LineDD.
+pub const ISO_SIGMA: f32 = 0.003;
+/// σ_line of DDE's Iso+LineDD.
+pub const LINE_SIGMA: f32 = 0.1;
+/// σ of DDE's Gaussian mutation.
+pub const GAUSSIAN_SIGMA: f32 = 0.003;
+
+/// The bandit's arms: shares of (reconstruction crossover, Iso+LineDD, Gaussian).
+pub const ARMS: [[f64; 3]; 7] = [
+    [1.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, 1.0],
+    [0.5, 0.5, 0.0],
+    [0.5, 0.0, 0.5],
+    [0.0, 0.5, 0.5],
+    [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0],
+];
+
+/// UCB1 (Auer et al. 2002): play every arm once, then argmax mean + c √(2 ln t / n).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ucb1 {
+    counts: Vec<u64>,
+    sums: Vec<f64>,
+    exploration: f64,
+}
+
+impl Ucb1 {
+    /// `arms` arms with exploration constant `exploration` (1 = the textbook UCB1).
+    pub fn new(arms: usize, exploration: f64) -> Self {
+        Self {
+            counts: vec![0; arms],
+            sums: vec![0.0; arms],
+            exploration,
+        }
+    }
+
+    /// The arm to play next (ties go to the lowest index: deterministic).
+    pub fn choose(&self) -> usize {
+        if let Some(untried) = self.counts.iter().position(|c| *c == 0) {
+            return untried;
+        }
+        let total: u64 = self.counts.iter().sum();
+        let ln_t = (total as f64).ln();
+        let score = |a: usize| {
+            let n = self.counts[a] as f64;
+            self.sums[a] / n + self.exploration * (2.0 * ln_t / n).sqrt()
+        };
+        (0..self.counts.len())
+            .max_by(|a, b| score(*a).total_cmp(&score(*b)).then(b.cmp(a)))
+            .unwrap_or(0)
+    }
+
+    /// Records `reward` for `arm`.
+    pub fn update(&mut self, arm: usize, reward: f64) {
+        if arm < self.counts.len() {
+            self.counts[arm] += 1;
+            self.sums[arm] += reward;
+        }
+    }
+
+    /// How often each arm was played.
+    pub fn counts(&self) -> &[u64] {
+        &self.counts
+    }
+}
+
+/// The `dde` operator.
+#[derive(Debug, Clone)]
+pub struct Dde {
+    shape: PolicyShape,
+    manifold: LearnedManifold,
+    bandit: Ucb1,
+    last_arm: Option<usize>,
+}
+
+impl Dde {
+    /// With the PoMS autoencoder settings.
+    pub fn new(shape: PolicyShape, settings: ManifoldSettings) -> Self {
+        Self {
+            shape,
+            manifold: LearnedManifold::new(ManifoldKind::Autoencoder, settings, shape.param_count()),
+            bandit: Ucb1::new(ARMS.len(), 1.0),
+            last_arm: None,
+        }
+    }
+
+    /// The bandit (for inspection).
+    pub fn bandit(&self) -> &Ucb1 {
+        &self.bandit
+    }
+
+    fn child(
+        &self,
+        archive: &GridArchive,
+        cell: usize,
+        operator: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<(Vec<f32>, Origin)> {
+        let parent = &archive.get(cell)?.params;
+        match operator {
+            0 => {
+                if let Some(m) = self.manifold.get() {
+                    let back = m.decode(&m.encode(parent));
+                    let alpha: f32 = rng.random_range(0.0..1.0);
+                    let child = parent.iter().zip(&back).map(|(a, r)| a + alpha * (r - a)).collect();
+                    return Some((child, Origin::LatentSpace));
+                }
+                self.child(archive, cell, 1, rng)
+            }
+            1 => {
+                let other = &archive.get(other_elite(archive, cell, rng))?.params;
+                let child = iso_line_dd(parent, other, ISO_SIGMA, LINE_SIGMA, rng);
+                Some((child, Origin::ParameterSpace))
+            }
+            _ => {
+                let mut child = parent.clone();
+                sampling::add_isotropic_noise(&mut child, GAUSSIAN_SIGMA, rng);
+                Some((child, Origin::ParameterSpace))
+            }
+        }
+    }
+}
+
+impl Operator for Dde {
+    fn ask(&mut self, archive: &GridArchive, count: usize, rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+        let parents = selection::uniform_parents(archive, count, rng);
+        if parents.is_empty() {
+            self.last_arm = None;
+            return self.initial_population(self.shape, count, rng);
+        }
+        let arm = self.bandit.choose();
+        self.last_arm = Some(arm);
+        let shares = ARMS[arm];
+        parents
+            .into_iter()
+            .filter_map(|cell| {
+                let u: f64 = rng.random_range(0.0..1.0);
+                let operator = if u < shares[0] {
+                    0
+                } else if u < shares[0] + shares[1] {
+                    1
+                } else {
+                    2
+                };
+                let (params, origin) = self.child(archive, cell, operator, rng)?;
+                Some(Candidate {
+                    params,
+                    parent: Some(cell),
+                    origin,
+                })
+            })
+            .collect()
+    }
+
+    fn tell(&mut self, candidates: &[Candidate], outcomes: &[Insertion]) {
+        if let Some(arm) = self.last_arm.take()
+            && !candidates.is_empty()
+        {
+            let inserted = outcomes.iter().filter(|o| o.inserted()).count();
+            self.bandit.update(arm, inserted as f64 / candidates.len() as f64);
+        }
+    }
+
+    fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
+        self.manifold.refit(archive, rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{Stream, stream};
+
+    #[test]
+    fn ucb1_finds_the_best_arm_of_a_planted_problem() {
+        let means = [0.2, 0.35, 0.5, 0.3, 0.45];
+        let mut bandit = Ucb1::new(means.len(), 1.0);
+        let mut rng = stream(4, Stream::Operator);
+        for _ in 0..5000 {
+            let arm = bandit.choose();
+            let reward = if rng.random_bool(means[arm]) { 1.0 } else { 0.0 };
+            bandit.update(arm, reward);
+        }
+        let best = (0..means.len())
+            .max_by_key(|a| bandit.counts()[*a])
+            .unwrap_or(0);
+        assert_eq!(best, 2, "counts {:?}", bandit.counts());
+        assert!(bandit.counts()[2] > 2500, "counts {:?}", bandit.counts());
+        assert_eq!(bandit.choose(), 2);
+    }
+}

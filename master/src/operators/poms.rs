@@ -1,0 +1,212 @@
+//! PoMS: latent-space mutation with region-based mixing (Algorithm 2 of the paper).
+//!
+//! Between loops the manifold (AE or PCA) is refit on every policy in the archive, and
+//! the mixing threshold ε_recn is set to the archive's mean reconstruction error. Each
+//! selected parent θ with ‖θ − D(E(θ))‖² < ε_recn is mutated in latent space
+//! (z = E(θ), z' ~ N(z, Σ_Z), child = D(z')); the others get θ + N(0, σ_Θ² I).
+//! The same struct serves `poms`, `poms-no-jacobian` and `poms-pca`: they differ only in
+//! the manifold and in Σ_Z.
+
+use poms_envs::PolicyShape;
+
+use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
+use crate::archive::GridArchive;
+use crate::config::ManifoldSettings;
+use crate::manifold::autoencoder::Autoencoder;
+use crate::manifold::pca::Pca;
+use crate::manifold::train::train;
+use crate::manifold::{LatentCovariance, Manifold, sample_diagonal, sample_latent};
+use crate::rng::ChaCha8Rng;
+
+/// Which manifold is learnt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ManifoldKind {
+    /// The autoencoder, trained with burn; weights carry over between refits.
+    Autoencoder,
+    /// PCA, refit from scratch.
+    Pca,
+}
+
+/// How latent noise is shaped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LatentNoise {
+    /// Σ_Z from the decoder Jacobian.
+    Jacobian(LatentCovariance),
+    /// Σ_Z = diag(range of the archive's latent codes per dimension), as the paper's
+    /// PoMS-no-jacobian (the range enters as a variance).
+    Spread,
+}
+
+/// The learned state shared by the manifold-based operators (also used by DDE).
+#[derive(Debug, Clone)]
+pub struct LearnedManifold {
+    kind: ManifoldKind,
+    settings: ManifoldSettings,
+    params: usize,
+    ae: Option<Autoencoder>,
+    pca: Option<Pca>,
+    /// ε_recn: mean reconstruction error over the archive after the last refit.
+    pub threshold: f64,
+    /// Per-dimension range of the archive's latent codes after the last refit.
+    pub spread: Vec<f64>,
+}
+
+impl LearnedManifold {
+    /// Nothing learnt yet.
+    pub fn new(kind: ManifoldKind, settings: ManifoldSettings, params: usize) -> Self {
+        Self {
+            kind,
+            settings,
+            params,
+            ae: None,
+            pca: None,
+            threshold: f64::INFINITY,
+            spread: Vec::new(),
+        }
+    }
+
+    /// The current manifold, once one has been fit.
+    pub fn get(&self) -> Option<&dyn Manifold> {
+        match self.kind {
+            ManifoldKind::Autoencoder => self.ae.as_ref().map(|m| m as &dyn Manifold),
+            ManifoldKind::Pca => self.pca.as_ref().map(|m| m as &dyn Manifold),
+        }
+    }
+
+    /// Refits on every elite of the archive; `None` if it holds fewer than two.
+    pub fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
+        let data: Vec<Vec<f32>> = archive
+            .filled_cells()
+            .iter()
+            .filter_map(|c| archive.get(*c).map(|e| e.params.clone()))
+            .collect();
+        if data.len() < 2 {
+            return None;
+        }
+        let report = match self.kind {
+            ManifoldKind::Autoencoder => {
+                let s = &self.settings;
+                let current = self.ae.take().unwrap_or_else(|| {
+                    Autoencoder::new(self.params, s.hidden_size, s.latent_size, rng)
+                });
+                let (trained, report) = train(&current, &data, &s.train, rng);
+                self.ae = Some(trained);
+                RefitReport {
+                    test_loss: report.test_loss,
+                    epochs: report.epochs,
+                }
+            }
+            ManifoldKind::Pca => {
+                let pca = Pca::fit(&data, self.settings.latent_size, rng);
+                self.pca = Some(pca);
+                RefitReport {
+                    test_loss: f64::NAN,
+                    epochs: 0,
+                }
+            }
+        };
+        let Some(manifold) = self.get() else {
+            return Some(report);
+        };
+        let mut total = 0.0;
+        let m = manifold.latent_size();
+        let (mut low, mut high) = (vec![f64::INFINITY; m], vec![f64::NEG_INFINITY; m]);
+        for row in &data {
+            total += manifold.reconstruction_error(row);
+            for (i, z) in manifold.encode(row).into_iter().enumerate() {
+                low[i] = low[i].min(z);
+                high[i] = high[i].max(z);
+            }
+        }
+        self.threshold = total / data.len() as f64;
+        self.spread = low.iter().zip(&high).map(|(l, h)| (h - l).max(0.0)).collect();
+        let mut report = report;
+        if report.test_loss.is_nan() {
+            // PCA: report the archive's mean reconstruction error instead.
+            report.test_loss = self.threshold;
+        }
+        Some(report)
+    }
+}
+
+/// The PoMS family of operators.
+#[derive(Debug, Clone)]
+pub struct LatentSearch {
+    shape: PolicyShape,
+    sigma_theta: f64,
+    noise: LatentNoise,
+    manifold: LearnedManifold,
+}
+
+impl LatentSearch {
+    /// A PoMS-family operator.
+    pub fn new(
+        shape: PolicyShape,
+        settings: ManifoldSettings,
+        kind: ManifoldKind,
+        noise: LatentNoise,
+    ) -> Self {
+        Self {
+            shape,
+            sigma_theta: settings.sigma_theta,
+            noise,
+            manifold: LearnedManifold::new(kind, settings, shape.param_count()),
+        }
+    }
+
+    /// `poms`: AE, Jacobian-scaled Σ_Z of the configured mode.
+    pub fn poms(shape: PolicyShape, settings: ManifoldSettings) -> Self {
+        let noise = LatentNoise::Jacobian(settings.latent_covariance);
+        Self::new(shape, settings, ManifoldKind::Autoencoder, noise)
+    }
+
+    /// The learned manifold (for inspection and benchmarks).
+    pub fn learned(&self) -> &LearnedManifold {
+        &self.manifold
+    }
+
+    fn child(&self, params: &[f32], rng: &mut ChaCha8Rng) -> (Vec<f32>, Origin) {
+        if let Some(manifold) = self.manifold.get()
+            && manifold.reconstruction_error(params) < self.manifold.threshold
+        {
+            let z = manifold.encode(params);
+            let moved = match self.noise {
+                LatentNoise::Jacobian(mode) => {
+                    sample_latent(manifold, &z, self.sigma_theta, mode, rng)
+                }
+                LatentNoise::Spread => Some(sample_diagonal(&z, &self.manifold.spread, rng)),
+            };
+            if let Some(z2) = moved {
+                return (manifold.decode(&z2), Origin::LatentSpace);
+            }
+        }
+        let mut child = params.to_vec();
+        sampling::add_isotropic_noise(&mut child, self.sigma_theta as f32, rng);
+        (child, Origin::ParameterSpace)
+    }
+}
+
+impl Operator for LatentSearch {
+    fn ask(&mut self, archive: &GridArchive, count: usize, rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+        let parents = selection::uniform_parents(archive, count, rng);
+        if parents.is_empty() {
+            return self.initial_population(self.shape, count, rng);
+        }
+        parents
+            .into_iter()
+            .filter_map(|cell| archive.get(cell).map(|e| (cell, e)))
+            .map(|(cell, elite)| {
+                let (params, origin) = self.child(&elite.params, rng);
+                Candidate {
+                    params,
+                    parent: Some(cell),
+                    origin,
+                }
+            })
+            .collect()
+    }
+
+    fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
+        self.manifold.refit(archive, rng)
+    }
+}
