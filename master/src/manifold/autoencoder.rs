@@ -8,8 +8,11 @@
 
 use rand::RngExt;
 
+use burn::tensor::activation::elu as burn_elu;
+use burn::tensor::{Device, Tensor, TensorData};
+
 use super::Manifold;
-use super::linalg::Matrix;
+use super::linalg::{Matrix, cholesky};
 use crate::rng::ChaCha8Rng;
 
 /// One dense layer, `y = x W + b` with `W` stored `[inputs, outputs]` row-major.
@@ -81,6 +84,8 @@ pub struct Autoencoder {
     pub dec_out: Dense,
     /// `W_out W_outᵀ` (H × H), so that JᵀJ costs O(H²M) instead of O(PHM) per child.
     out_gram: Matrix,
+    /// Lower Cholesky factor R of `out_gram` (R Rᵀ = G + jitter I), for sampling.
+    out_gram_factor: Matrix,
 }
 
 impl Autoencoder {
@@ -96,12 +101,17 @@ impl Autoencoder {
     /// Assembles an autoencoder from its layers (after training, say).
     pub fn from_layers(enc_hidden: Dense, enc_latent: Dense, dec_hidden: Dense, dec_out: Dense) -> Self {
         let out_gram = output_gram(&dec_out);
+        let h = out_gram.rows;
+        let out_gram_factor = cholesky(&out_gram)
+            .map(|c| c.lower)
+            .unwrap_or_else(|| Matrix::zeros(h, h));
         Self {
             enc_hidden,
             enc_latent,
             dec_hidden,
             dec_out,
             out_gram,
+            out_gram_factor,
         }
     }
 
@@ -138,6 +148,34 @@ impl Autoencoder {
         }
         jac
     }
+}
+
+/// The plain (no autodiff) ndarray device used for batched inference.
+fn inference_device() -> Device {
+    #[allow(deprecated)] // the design names burn-ndarray; see DESIGN §10
+    Device::ndarray()
+}
+
+/// Applies `layers` (each optionally followed by ELU) to `rows` (n × layers[0].inputs) as
+/// batched f32 matrix products on burn's single-threaded ndarray backend.
+fn batch_forward(rows: Vec<f32>, n: usize, layers: &[(&Dense, bool)]) -> Vec<f32> {
+    let device = inference_device();
+    let Some((first, _)) = layers.first() else {
+        return rows;
+    };
+    let mut x = Tensor::<2>::from_data(TensorData::new(rows, [n, first.inputs]), &device);
+    for (layer, activate) in layers {
+        let w = Tensor::<2>::from_data(
+            TensorData::new(layer.weight.clone(), [layer.inputs, layer.outputs]),
+            &device,
+        );
+        let b = Tensor::<2>::from_data(TensorData::new(layer.bias.clone(), [1, layer.outputs]), &device);
+        x = x.matmul(w) + b;
+        if *activate {
+            x = burn_elu(x, 1.0);
+        }
+    }
+    x.into_data().try_into_vec::<f32>().unwrap_or_default()
 }
 
 fn output_gram(dec_out: &Dense) -> Matrix {
@@ -177,6 +215,45 @@ impl Manifold for Autoencoder {
 
     fn jacobian(&self, z: &[f64]) -> Matrix {
         self.decoder_jacobian(z)
+    }
+
+    fn jtj_factor_width(&self) -> usize {
+        self.hidden_size()
+    }
+
+    /// J = W4ᵀ A W3ᵀ, so JᵀJ = (W3 A R)(W3 A R)ᵀ with R Rᵀ = W4 W4ᵀ: F ε = W3 (a ⊙ (R ε)).
+    fn jtj_factor_times(&self, z: &[f64], eps: &[f64]) -> Option<Vec<f64>> {
+        let pre = self.decoder_pre(z);
+        let (m, h) = (self.dec_hidden.inputs, self.hidden_size());
+        let r = &self.out_gram_factor;
+        let mut v = vec![0.0; h];
+        for (i, vi) in v.iter_mut().enumerate() {
+            let row = &r.data[i * h..i * h + i + 1];
+            *vi = row.iter().zip(eps).map(|(a, b)| a * b).sum::<f64>() * elu_derivative(pre[i]);
+        }
+        let out: Vec<f64> = (0..m)
+            .map(|mi| {
+                let w = &self.dec_hidden.weight[mi * h..(mi + 1) * h];
+                w.iter().zip(&v).map(|(a, b)| f64::from(*a) * b).sum()
+            })
+            .collect();
+        out.iter().all(|x| x.is_finite()).then_some(out)
+    }
+
+    fn encode_batch(&self, params: &[&[f32]]) -> Vec<Vec<f64>> {
+        let n = params.len();
+        let flat: Vec<f32> = params.iter().flat_map(|p| p.iter().copied()).collect();
+        let out = batch_forward(flat, n, &[(&self.enc_hidden, true), (&self.enc_latent, false)]);
+        out.chunks(self.latent_size().max(1))
+            .map(|c| c.iter().map(|v| f64::from(*v)).collect())
+            .collect()
+    }
+
+    fn decode_batch(&self, zs: &[Vec<f64>]) -> Vec<Vec<f32>> {
+        let n = zs.len();
+        let flat: Vec<f32> = zs.iter().flat_map(|z| z.iter().map(|v| *v as f32)).collect();
+        let out = batch_forward(flat, n, &[(&self.dec_hidden, true), (&self.dec_out, false)]);
+        out.chunks(self.param_size().max(1)).map(<[f32]>::to_vec).collect()
     }
 
     /// JᵀJ = B G Bᵀ with B = W3 diag(elu'(pre)) (M × H) and G = W4 W4ᵀ cached.
@@ -251,6 +328,46 @@ mod tests {
     fn decode_f64(ae: &Autoencoder, z: &[f64]) -> Vec<f64> {
         let h: Vec<f64> = ae.decoder_pre(z).into_iter().map(elu).collect();
         ae.dec_out.forward(&h)
+    }
+
+    #[test]
+    fn batched_inference_matches_the_f64_path() {
+        let ae = small();
+        let rows: Vec<Vec<f32>> = (0..7)
+            .map(|i| (0..40).map(|j| ((i * 40 + j) as f32 * 0.37).sin()).collect())
+            .collect();
+        let refs: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
+        let zs = ae.encode_batch(&refs);
+        let backs = ae.decode_batch(&zs);
+        for (row, (z, back)) in rows.iter().zip(zs.iter().zip(&backs)) {
+            let z1 = ae.encode(row);
+            assert!(z.iter().zip(&z1).all(|(a, b)| (a - b).abs() < 1e-4));
+            let b1 = ae.decode(&z1);
+            assert!(back.iter().zip(&b1).all(|(a, b)| (a - b).abs() < 1e-4));
+        }
+    }
+
+    #[test]
+    fn gram_factor_reproduces_jtj() {
+        let ae = small();
+        let z = vec![0.2, -0.5, 1.0, 0.0, -2.0];
+        let jtj = ae.jtj(&z);
+        // F Fᵀ = JᵀJ: apply F to every unit vector e_k of R^H and accumulate.
+        let h = ae.jtj_factor_width();
+        let mut ffT = Matrix::zeros(5, 5);
+        for k in 0..h {
+            let mut e = vec![0.0; h];
+            e[k] = 1.0;
+            let col = ae.jtj_factor_times(&z, &e).expect("finite");
+            for i in 0..5 {
+                for j in 0..5 {
+                    *ffT.at_mut(i, j) += col[i] * col[j];
+                }
+            }
+        }
+        for (a, b) in ffT.data.iter().zip(&jtj.data) {
+            assert!((a - b).abs() < 1e-6 * (1.0 + b.abs()), "{a} vs {b}");
+        }
     }
 
     #[test]

@@ -41,6 +41,23 @@ pub trait Manifold: Send + Sync + std::fmt::Debug {
     fn jtj(&self, z: &[f64]) -> Matrix {
         self.jacobian(z).gram()
     }
+    /// Width K of [`Manifold::jtj_factor_times`]'s input.
+    fn jtj_factor_width(&self) -> usize {
+        self.latent_size()
+    }
+    /// F ε for some fixed F (M × K) with F Fᵀ = JᵀJ at z (up to the documented jitter).
+    /// Default: the Cholesky factor of [`Manifold::jtj`]. `None` if JᵀJ is not finite.
+    fn jtj_factor_times(&self, z: &[f64], eps: &[f64]) -> Option<Vec<f64>> {
+        Some(cholesky(&self.jtj(z))?.mul(eps))
+    }
+    /// E(θ) for many policies (implementations may batch the matrix products).
+    fn encode_batch(&self, params: &[&[f32]]) -> Vec<Vec<f64>> {
+        params.iter().map(|p| self.encode(p)).collect()
+    }
+    /// D(z) for many codes.
+    fn decode_batch(&self, zs: &[Vec<f64>]) -> Vec<Vec<f32>> {
+        zs.iter().map(|z| self.decode(z)).collect()
+    }
     /// ‖θ − D(E(θ))‖².
     fn reconstruction_error(&self, params: &[f32]) -> f64 {
         let back = self.decode(&self.encode(params));
@@ -131,8 +148,13 @@ fn forward_solve(l: &Matrix, b: &[f64]) -> Vec<f64> {
     x
 }
 
-/// z' ~ N(z, Σ_Z) with Σ_Z of `mode`: one Cholesky factorisation and one triangular
-/// product (or solve, for `pinv`) per child. `None` if Σ_Z has non-finite entries.
+/// z' ~ N(z, Σ_Z) with Σ_Z of `mode`.
+///
+/// `paper`: z + √σ_Θ F ε with F Fᵀ = JᵀJ. For the AE, F = W3 diag(elu'(pre)) R with R the
+/// Cholesky factor (with the documented jitter) of G = W4 W4ᵀ, computed once per refit, so
+/// a child costs O(H² + MH) instead of forming and factorising Σ_Z; for other manifolds F is
+/// the Cholesky factor of JᵀJ. `pinv`: z + √σ_Θ L⁻ᵀ ε with L Lᵀ = JᵀJ (+ jitter), one
+/// Cholesky factorisation and one triangular solve per child. `None` if Σ_Z is not finite.
 pub fn sample_latent(
     manifold: &dyn Manifold,
     z: &[f64],
@@ -141,13 +163,19 @@ pub fn sample_latent(
     rng: &mut ChaCha8Rng,
 ) -> Option<Vec<f64>> {
     let m = z.len();
-    let eps = standard_normal(m, rng);
-    let step = match mode {
+    let step: Vec<f64> = match mode {
         LatentCovariance::Paper => {
-            let c = cholesky(&manifold.jtj(z).scale(sigma_theta))?;
-            c.mul(&eps)
+            // Σ_Z = σ JᵀJ = (√σ F)(√σ F)ᵀ with F Fᵀ = JᵀJ: step = √σ F ε, ε ~ N(0, I_K).
+            let eps = standard_normal(manifold.jtj_factor_width(), rng);
+            let s = sigma_theta.sqrt();
+            manifold
+                .jtj_factor_times(z, &eps)?
+                .into_iter()
+                .map(|v| v * s)
+                .collect()
         }
         LatentCovariance::Pinv => {
+            let eps = standard_normal(m, rng);
             // Σ_Z = σ (LLᵀ)⁻¹ = (√σ L⁻ᵀ)(√σ L⁻ᵀ)ᵀ, so step = √σ L⁻ᵀ ε.
             let c = cholesky(&manifold.jtj(z))?;
             let s = sigma_theta.sqrt();

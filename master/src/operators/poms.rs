@@ -111,11 +111,17 @@ impl LearnedManifold {
         let mut total = 0.0;
         let m = manifold.latent_size();
         let (mut low, mut high) = (vec![f64::INFINITY; m], vec![f64::NEG_INFINITY; m]);
-        for row in &data {
-            total += manifold.reconstruction_error(row);
-            for (i, z) in manifold.encode(row).into_iter().enumerate() {
-                low[i] = low[i].min(z);
-                high[i] = high[i].max(z);
+        // The same batched path as `ask`, so parents are compared like with like.
+        for chunk in data.chunks(1024) {
+            let rows: Vec<&[f32]> = chunk.iter().map(Vec::as_slice).collect();
+            let zs = manifold.encode_batch(&rows);
+            let backs = manifold.decode_batch(&zs);
+            for ((row, back), z) in rows.iter().zip(&backs).zip(zs) {
+                total += squared_distance(row, back);
+                for (i, zi) in z.into_iter().enumerate() {
+                    low[i] = low[i].min(zi);
+                    high[i] = high[i].max(zi);
+                }
             }
         }
         self.threshold = total / data.len() as f64;
@@ -165,25 +171,72 @@ impl LatentSearch {
         &self.manifold
     }
 
-    fn child(&self, params: &[f32], rng: &mut ChaCha8Rng) -> (Vec<f32>, Origin) {
-        if let Some(manifold) = self.manifold.get()
-            && manifold.reconstruction_error(params) < self.manifold.threshold
-        {
-            let z = manifold.encode(params);
-            let moved = match self.noise {
-                LatentNoise::Jacobian(mode) => {
-                    sample_latent(manifold, &z, self.sigma_theta, mode, rng)
-                }
-                LatentNoise::Spread => Some(sample_diagonal(&z, &self.manifold.spread, rng)),
+    /// Children of `parents` (cell, params), in order. The manifold's matrix products are
+    /// batched over the whole set; the random draws happen per child in parent order.
+    fn children(&self, parents: &[(usize, &[f32])], rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+        let mut out: Vec<Candidate> = Vec::with_capacity(parents.len());
+        let latent_parents: Vec<Option<Vec<f64>>> = match self.manifold.get() {
+            Some(manifold) => {
+                let rows: Vec<&[f32]> = parents.iter().map(|(_, p)| *p).collect();
+                let zs = manifold.encode_batch(&rows);
+                let backs = manifold.decode_batch(&zs);
+                zs.into_iter()
+                    .zip(backs.iter().zip(&rows))
+                    .map(|(z, (back, row))| {
+                        (squared_distance(row, back) < self.manifold.threshold).then_some(z)
+                    })
+                    .collect()
+            }
+            None => vec![None; parents.len()],
+        };
+        let mut moved: Vec<(usize, Vec<f64>)> = Vec::new();
+        for ((cell, params), z) in parents.iter().zip(latent_parents) {
+            let latent = match (z, self.manifold.get()) {
+                (Some(z), Some(manifold)) => match self.noise {
+                    LatentNoise::Jacobian(mode) => {
+                        sample_latent(manifold, &z, self.sigma_theta, mode, rng)
+                    }
+                    LatentNoise::Spread => Some(sample_diagonal(&z, &self.manifold.spread, rng)),
+                },
+                _ => None,
             };
-            if let Some(z2) = moved {
-                return (manifold.decode(&z2), Origin::LatentSpace);
+            match latent {
+                Some(z2) => {
+                    moved.push((out.len(), z2));
+                    out.push(Candidate {
+                        params: Vec::new(),
+                        parent: Some(*cell),
+                        origin: Origin::LatentSpace,
+                    });
+                }
+                None => {
+                    let mut child = params.to_vec();
+                    sampling::add_isotropic_noise(&mut child, self.sigma_theta as f32, rng);
+                    out.push(Candidate {
+                        params: child,
+                        parent: Some(*cell),
+                        origin: Origin::ParameterSpace,
+                    });
+                }
             }
         }
-        let mut child = params.to_vec();
-        sampling::add_isotropic_noise(&mut child, self.sigma_theta as f32, rng);
-        (child, Origin::ParameterSpace)
+        if let Some(manifold) = self.manifold.get()
+            && !moved.is_empty()
+        {
+            let zs: Vec<Vec<f64>> = moved.iter().map(|(_, z)| z.clone()).collect();
+            for ((slot, _), params) in moved.iter().zip(manifold.decode_batch(&zs)) {
+                out[*slot].params = params;
+            }
+        }
+        out
     }
+}
+
+fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
+        .sum()
 }
 
 impl Operator for LatentSearch {
@@ -192,18 +245,11 @@ impl Operator for LatentSearch {
         if parents.is_empty() {
             return self.initial_population(self.shape, count, rng);
         }
-        parents
+        let elites: Vec<(usize, &[f32])> = parents
             .into_iter()
-            .filter_map(|cell| archive.get(cell).map(|e| (cell, e)))
-            .map(|(cell, elite)| {
-                let (params, origin) = self.child(&elite.params, rng);
-                Candidate {
-                    params,
-                    parent: Some(cell),
-                    origin,
-                }
-            })
-            .collect()
+            .filter_map(|cell| archive.get(cell).map(|e| (cell, e.params.as_slice())))
+            .collect();
+        self.children(&elites, rng)
     }
 
     fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {

@@ -1,0 +1,260 @@
+//! Manifold benchmarks (`cargo bench -p poms-master --bench manifold -- [SECTION...]`).
+//!
+//! Sections (all by default):
+//! - `child`: one latent child at walker size (P = 2052, H = 100, M = 50): Jacobian-scaled
+//!   Σ_Z, Cholesky, sample, decode; and the analytic Jacobian against burn autodiff.
+//! - `refit`: one AE refit on a 10,000-policy archive of walker-sized parameters (synthetic).
+//! - `schedule`: AE schedules compared on a real 2D-Striker archive (held-out error, time).
+//! - `loop`: share of a PoMS loop's wall time spent outside rollouts, paper schedule,
+//!   2 evaluator threads, 2D-Striker.
+//!
+//! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper schedule's epochs in
+//! `schedule`, default 1000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
+//! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10).
+
+use std::time::Instant;
+
+use poms_envs::{EnvKind, EnvSpec, Evaluation};
+use poms_master::config::{Algo, ExperimentSpec, LatentCovariance};
+use poms_master::driver::Experiment;
+use poms_master::evaluator::{Evaluator, EvaluatorError, LocalPool};
+use poms_master::manifold::autoencoder::Autoencoder;
+use poms_master::manifold::train::{TrainConfig, autodiff_jacobian, train};
+use poms_master::manifold::{Manifold, sample_latent};
+use poms_master::rng::{Stream, stream};
+use rand_distr::{Distribution, StandardNormal};
+
+fn env_usize(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn child() {
+    let (p, h, m) = (2052, 100, 50);
+    let ae = Autoencoder::new(p, h, m, &mut stream(1, Stream::Manifold));
+    let mut rng = stream(2, Stream::Operator);
+    let parents: Vec<Vec<f32>> = (0..200)
+        .map(|_| (0..p).map(|_| StandardNormal.sample(&mut rng)).collect())
+        .collect();
+    let refs: Vec<&[f32]> = parents.iter().map(Vec::as_slice).collect();
+    for mode in [LatentCovariance::Paper, LatentCovariance::Pinv] {
+        // As the operator does for one iteration: batched encode + decode (mixing test),
+        // per-child Jacobian-scaled sample, batched decode of the moved codes.
+        let start = Instant::now();
+        let zs = ae.encode_batch(&refs);
+        let backs = ae.decode_batch(&zs);
+        let t_codec = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let moved: Vec<Vec<f64>> = zs
+            .iter()
+            .map(|z| sample_latent(&ae, z, 0.1, mode, &mut rng).unwrap_or_else(|| z.clone()))
+            .collect();
+        let t_sample = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let children = ae.decode_batch(&moved);
+        let t_decode = start.elapsed().as_secs_f64();
+        let n = parents.len() as f64;
+        println!(
+            "child[{mode}]: {:.1} µs/child = encode+decode (batched) {:.1} + Jacobian-scaled Σ_Z sample {:.1} + decode (batched) {:.1} (P={p}, H={h}, M={m}, batch 200) [{}]",
+            1e6 * (t_codec + t_sample + t_decode) / n,
+            1e6 * t_codec / n,
+            1e6 * t_sample / n,
+            1e6 * t_decode / n,
+            children.len() + backs.len()
+        );
+    }
+    let z = ae.encode(&parents[0]);
+    let start = Instant::now();
+    let jtj = ae.jtj(&z);
+    let t_fast = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let jac = ae.jacobian(&z);
+    let t_explicit = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let auto = autodiff_jacobian(&ae, &z);
+    let t_auto = start.elapsed().as_secs_f64();
+    let mut worst = 0.0f64;
+    let mut scale = 0.0f64;
+    for (pi, row) in auto.iter().enumerate() {
+        for (mi, v) in row.iter().enumerate() {
+            worst = worst.max((v - jac.at(pi, mi)).abs());
+            scale = scale.max(jac.at(pi, mi).abs());
+        }
+    }
+    println!(
+        "jacobian: JᵀJ via Gram trick {:.3} ms; explicit J (P×M) {:.3} ms; burn autodiff batched backward {:.1} ms; max |J_analytic − J_autodiff| = {worst:.2e} (max |J| {scale:.2e}); JᵀJ[0,0] = {:.4}",
+        t_fast * 1e3,
+        t_explicit * 1e3,
+        t_auto * 1e3,
+        jtj.at(0, 0)
+    );
+}
+
+/// Policies near a 10-dimensional nonlinear manifold in R^P.
+fn synthetic(n: usize, p: usize, seed: u64) -> Vec<Vec<f32>> {
+    let mut rng = stream(seed, Stream::Operator);
+    let k = 10;
+    let basis: Vec<f32> = (0..k * p).map(|_| StandardNormal.sample(&mut rng)).collect();
+    (0..n)
+        .map(|_| {
+            let t: Vec<f32> = (0..k).map(|_| StandardNormal.sample(&mut rng)).collect();
+            (0..p)
+                .map(|j| {
+                    let s: f32 = (0..k).map(|i| t[i] * basis[i * p + j]).sum();
+                    (0.3 * s).tanh()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn default_train() -> TrainConfig {
+    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1, 0);
+    spec.manifold_settings().train
+}
+
+fn refit() {
+    let (n, p) = (10_000, 2052);
+    let data = synthetic(n, p, 3);
+    let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
+    let epochs = env_usize("POMS_BENCH_REFIT_EPOCHS", 10) as u64;
+    for (label, lr) in [("default lr", 1e-3), ("paper lr", 1e-5)] {
+        let mut config = default_train();
+        config.learning_rate = lr;
+        config.max_epochs = epochs;
+        let start = Instant::now();
+        let (_, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+        let t = start.elapsed().as_secs_f64();
+        println!(
+            "refit[{label}]: {n} × {p} archive, lr {}, {} epochs in {t:.1} s ({:.2} s/epoch), held-out ‖θ−θ̂‖² {:.4} (first epoch {:.4})",
+            config.learning_rate,
+            report.epochs,
+            t / report.epochs.max(1) as f64,
+            report.test_loss,
+            report.test_curve.first().copied().unwrap_or(f64::NAN)
+        );
+    }
+}
+
+/// A real archive: mape-iso on 2D-Striker for `evals` evaluations.
+fn striker_archive(evals: u64) -> Vec<Vec<f32>> {
+    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::MapeIso, evals, 0);
+    let mut experiment = Experiment::new(spec).expect("valid");
+    let mut pool = LocalPool::new(2);
+    while experiment.step(&mut pool).expect("runs").is_some() {}
+    let archive = experiment.archive();
+    archive
+        .filled_cells()
+        .iter()
+        .filter_map(|c| archive.get(*c).map(|e| e.params.clone()))
+        .collect()
+}
+
+fn schedule() {
+    let data = striker_archive(22_000);
+    let p = data[0].len();
+    println!("schedule: 2D-Striker archive after 22,000 mape-iso evaluations: {} policies × {p}", data.len());
+    let paper_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 1000) as u64;
+    let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
+    let base = default_train();
+    let candidates = [
+        ("paper lr 1e-5 (capped)", 1e-5, paper_epochs),
+        ("lr 1e-4, ≤ 300", 1e-4, 300),
+        ("lr 1e-3, ≤ 300 (default)", 1e-3, 300),
+        ("lr 3e-3, ≤ 300", 3e-3, 300),
+    ];
+    for (label, lr, epochs) in candidates {
+        let config = TrainConfig {
+            learning_rate: lr,
+            max_epochs: epochs,
+            ..base
+        };
+        let start = Instant::now();
+        // Same Manifold seed → the same 30% held-out split for every schedule.
+        let (_, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+        let t = start.elapsed().as_secs_f64();
+        let at = |e: usize| report.test_curve.get(e - 1).copied().unwrap_or(f64::NAN);
+        println!(
+            "schedule[{label}]: {} epochs, {t:.1} s, held-out ‖θ−θ̂‖² {:.4} (after 10: {:.4}, 100: {:.4})",
+            report.epochs,
+            report.test_loss,
+            at(10),
+            at(100)
+        );
+    }
+}
+
+struct Timed<E> {
+    inner: E,
+    seconds: f64,
+}
+
+impl<E: Evaluator> Evaluator for Timed<E> {
+    fn evaluate(
+        &mut self,
+        env: &EnvSpec,
+        task_seed: u64,
+        batch: &[Vec<f32>],
+    ) -> Result<Vec<Evaluation>, EvaluatorError> {
+        let start = Instant::now();
+        let out = self.inner.evaluate(env, task_seed, batch);
+        self.seconds += start.elapsed().as_secs_f64();
+        out
+    }
+}
+
+fn poms_loop_share() {
+    let loops = env_usize("POMS_BENCH_LOOPS", 2) as u64;
+    let evals = 2000 + loops * 100 * 200;
+    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, evals, 0);
+    let mut experiment = Experiment::new(spec).expect("valid");
+    let mut pool = Timed {
+        inner: LocalPool::new(2),
+        seconds: 0.0,
+    };
+    let mut wall = 0.0;
+    let mut rollouts_before = 0.0;
+    let mut refits = Vec::new();
+    let (mut latent, mut mutated) = (0usize, 0usize);
+    loop {
+        let start = Instant::now();
+        let Some((record, candidates, _)) = experiment.step(&mut pool).expect("runs") else {
+            break;
+        };
+        if record.loop_index == 0 {
+            rollouts_before = pool.seconds;
+            continue;
+        }
+        wall += start.elapsed().as_secs_f64();
+        if let Some(r) = record.refit {
+            refits.push((r.epochs, (r.test_loss * 1e4).round() / 1e4));
+        }
+        mutated += candidates.len();
+        latent += candidates
+            .iter()
+            .filter(|c| c.origin == poms_master::operators::Origin::LatentSpace)
+            .count();
+    }
+    let rollouts = pool.seconds - rollouts_before;
+    println!(
+        "loop: {loops} PoMS loops on 2D-Striker at the paper schedule (100 × 200 evaluations, measured default AE schedule), 2 threads: wall {wall:.1} s, rollouts {rollouts:.1} s, outside rollouts {:.1} s = {:.1}% ; refits (epochs, held-out) {refits:?}; latent children {latent}/{mutated}",
+        wall - rollouts,
+        100.0 * (wall - rollouts) / wall.max(1e-9)
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let want = |s: &str| args.is_empty() || args.iter().any(|a| a == s);
+    if want("child") {
+        child();
+    }
+    if want("refit") {
+        refit();
+    }
+    if want("schedule") {
+        schedule();
+    }
+    if want("loop") {
+        poms_loop_share();
+    }
+}
