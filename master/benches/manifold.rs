@@ -25,7 +25,10 @@ use poms_master::rng::{Stream, stream};
 use rand_distr::{Distribution, StandardNormal};
 
 fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn child() {
@@ -93,7 +96,9 @@ fn child() {
 fn synthetic(n: usize, p: usize, seed: u64) -> Vec<Vec<f32>> {
     let mut rng = stream(seed, Stream::Operator);
     let k = 10;
-    let basis: Vec<f32> = (0..k * p).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let basis: Vec<f32> = (0..k * p)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
     (0..n)
         .map(|_| {
             let t: Vec<f32> = (0..k).map(|_| StandardNormal.sample(&mut rng)).collect();
@@ -150,22 +155,32 @@ fn striker_archive(evals: u64) -> Vec<Vec<f32>> {
 }
 
 fn schedule() {
-    let data = striker_archive(22_000);
+    let data = striker_archive(12_000);
     let p = data[0].len();
-    println!("schedule: 2D-Striker archive after 22,000 mape-iso evaluations: {} policies × {p}", data.len());
+    println!(
+        "schedule: 2D-Striker archive after 12,000 mape-iso evaluations: {} policies × {p}",
+        data.len()
+    );
     let paper_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 1000) as u64;
     let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
     let base = default_train();
     let candidates = [
-        ("paper lr 1e-5 (capped)", 1e-5, paper_epochs),
-        ("lr 1e-4, ≤ 300", 1e-4, 300),
-        ("lr 1e-3, ≤ 300 (default)", 1e-3, 300),
-        ("lr 3e-3, ≤ 300", 3e-3, 300),
+        (
+            "paper: lr 1e-5, window 100 (epochs capped)",
+            1e-5,
+            paper_epochs,
+            100,
+        ),
+        ("lr 1e-4, window 100, ≤ 300", 1e-4, 300, 100),
+        ("lr 1e-3, window 100, ≤ 300", 1e-3, 300, 100),
+        ("lr 1e-3, window 20, ≤ 100 (default)", 1e-3, 100, 20),
+        ("lr 3e-3, window 10, ≤ 40", 3e-3, 40, 10),
     ];
-    for (label, lr, epochs) in candidates {
+    for (label, lr, epochs, window) in candidates {
         let config = TrainConfig {
             learning_rate: lr,
             max_epochs: epochs,
+            window,
             ..base
         };
         let start = Instant::now();
@@ -173,12 +188,19 @@ fn schedule() {
         let (_, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
         let t = start.elapsed().as_secs_f64();
         let at = |e: usize| report.test_curve.get(e - 1).copied().unwrap_or(f64::NAN);
+        let best = report
+            .test_curve
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
         println!(
-            "schedule[{label}]: {} epochs, {t:.1} s, held-out ‖θ−θ̂‖² {:.4} (after 10: {:.4}, 100: {:.4})",
+            "schedule[{label}]: {} epochs, {t:.1} s, held-out ‖θ−θ̂‖² final {:.4}, best {best:.4} (after 10: {:.4}, 40: {:.4}, 100: {:.4}, 300: {:.4})",
             report.epochs,
             report.test_loss,
             at(10),
-            at(100)
+            at(40),
+            at(100),
+            at(300)
         );
     }
 }
@@ -243,7 +265,10 @@ fn poms_loop_share() {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     let want = |s: &str| args.is_empty() || args.iter().any(|a| a == s);
     if want("child") {
         child();

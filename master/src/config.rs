@@ -170,7 +170,8 @@ pub struct ManifoldConfig {
     pub max_epochs: u64,
     /// Minibatch size (paper: 64).
     pub batch_size: usize,
-    /// Early stopping: number of recent held-out losses a line is fitted to (paper: 100).
+    /// Early stopping: number of recent held-out losses a line is fitted to (paper: 100;
+    /// default 20).
     pub stop_window: usize,
     /// Early stopping: stop once that slope is at or above this (0 = no longer falling).
     pub stop_slope: f64,
@@ -179,7 +180,8 @@ pub struct ManifoldConfig {
 }
 
 impl Default for ManifoldConfig {
-    /// The measured default schedule (see README "Manifold training"): lr 1e-3, ≤ 300 epochs.
+    /// The measured default schedule (see README "Manifold training"): lr 1e-3, at most 100
+    /// epochs, early-stopping window 20 (the paper: lr 1e-5, ≤ 20,000 epochs, window 100).
     fn default() -> Self {
         Self {
             hidden_size: 100,
@@ -187,9 +189,9 @@ impl Default for ManifoldConfig {
             sigma_theta: None,
             latent_covariance: LatentCovariance::Paper,
             learning_rate: 1e-3,
-            max_epochs: 300,
+            max_epochs: 100,
             batch_size: 64,
-            stop_window: 100,
+            stop_window: 20,
             stop_slope: 0.0,
             test_share: 0.3,
         }
@@ -197,11 +199,12 @@ impl Default for ManifoldConfig {
 }
 
 impl ManifoldConfig {
-    /// The paper's schedule: lr 1e-5 for up to 20,000 epochs.
+    /// The paper's schedule: lr 1e-5 for up to 20,000 epochs, window 100.
     pub fn paper_schedule() -> Self {
         Self {
             learning_rate: 1e-5,
             max_epochs: 20_000,
+            stop_window: 100,
             ..Self::default()
         }
     }
@@ -385,18 +388,33 @@ mod tests {
     fn manifold_fields_are_validated_by_name_and_old_specs_parse() {
         let mut bad = spec();
         bad.manifold.latent_size = Some(0);
-        assert_eq!(bad.validate().expect_err("zero").field, "manifold.latent_size");
+        assert_eq!(
+            bad.validate().expect_err("zero").field,
+            "manifold.latent_size"
+        );
         bad.manifold.latent_size = Some(100_000);
-        assert_eq!(bad.validate().expect_err("too big").field, "manifold.latent_size");
+        assert_eq!(
+            bad.validate().expect_err("too big").field,
+            "manifold.latent_size"
+        );
         let mut bad = spec();
         bad.manifold.sigma_theta = Some(-1.0);
-        assert_eq!(bad.validate().expect_err("neg").field, "manifold.sigma_theta");
+        assert_eq!(
+            bad.validate().expect_err("neg").field,
+            "manifold.sigma_theta"
+        );
         let mut bad = spec();
         bad.manifold.test_share = 1.0;
-        assert_eq!(bad.validate().expect_err("share").field, "manifold.test_share");
+        assert_eq!(
+            bad.validate().expect_err("share").field,
+            "manifold.test_share"
+        );
         let mut bad = spec();
         bad.manifold.learning_rate = f64::NAN;
-        assert_eq!(bad.validate().expect_err("lr").field, "manifold.learning_rate");
+        assert_eq!(
+            bad.validate().expect_err("lr").field,
+            "manifold.learning_rate"
+        );
         let old = "env = \"striker2d\"\nalgo = \"mape-iso\"\nseed = 1\ntask_seed = 1\nevals = 10\n\
                    initial_population = 5\niterations_per_loop = 2\nbatch_size = 5\nsigma = 0.1\n";
         let parsed: ExperimentSpec = toml::from_str(old).expect("old spec parses");
@@ -404,7 +422,8 @@ mod tests {
         let settings = parsed.manifold_settings();
         assert_eq!((settings.latent_size, settings.sigma_theta), (50, 0.1));
         let partial: ExperimentSpec =
-            toml::from_str(&format!("{old}[manifold]\nlatent_covariance = \"pinv\"\n")).expect("parses");
+            toml::from_str(&format!("{old}[manifold]\nlatent_covariance = \"pinv\"\n"))
+                .expect("parses");
         assert_eq!(partial.manifold.latent_covariance, LatentCovariance::Pinv);
     }
 

@@ -41,6 +41,9 @@ pub struct IterationRecord {
     pub refit: Option<RefitReport>,
 }
 
+/// One iteration's record, its candidates and their outcomes.
+pub type Step = (IterationRecord, Vec<Candidate>, Vec<Insertion>);
+
 /// Receives progress as the driver goes.
 pub trait Observer {
     /// Called after every iteration has been applied to the archive.
@@ -144,7 +147,7 @@ impl Experiment {
     pub fn step(
         &mut self,
         evaluator: &mut dyn Evaluator,
-    ) -> Result<Option<(IterationRecord, Vec<Candidate>, Vec<Insertion>)>, DriverError> {
+    ) -> Result<Option<Step>, DriverError> {
         if self.is_done() {
             return Ok(None);
         }

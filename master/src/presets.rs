@@ -3,38 +3,134 @@
 
 /// (name, TOML text) of every preset.
 pub const PRESETS: &[(&str, &str)] = &[
-    ("striker2d-mape-iso", include_str!("../../deploy/experiments/striker2d-mape-iso.toml")),
-    ("striker2d-mape-isolinedd", include_str!("../../deploy/experiments/striker2d-mape-isolinedd.toml")),
-    ("striker2d-dde", include_str!("../../deploy/experiments/striker2d-dde.toml")),
-    ("striker2d-poms", include_str!("../../deploy/experiments/striker2d-poms.toml")),
-    ("striker2d-poms-no-jacobian", include_str!("../../deploy/experiments/striker2d-poms-no-jacobian.toml")),
-    ("striker2d-poms-pca", include_str!("../../deploy/experiments/striker2d-poms-pca.toml")),
-    ("striker2d-ps-uniform", include_str!("../../deploy/experiments/striker2d-ps-uniform.toml")),
-    ("striker2d-ps-glorot", include_str!("../../deploy/experiments/striker2d-ps-glorot.toml")),
-    ("bipedal-walker-mape-iso", include_str!("../../deploy/experiments/bipedal-walker-mape-iso.toml")),
-    ("bipedal-walker-mape-isolinedd", include_str!("../../deploy/experiments/bipedal-walker-mape-isolinedd.toml")),
-    ("bipedal-walker-dde", include_str!("../../deploy/experiments/bipedal-walker-dde.toml")),
-    ("bipedal-walker-poms", include_str!("../../deploy/experiments/bipedal-walker-poms.toml")),
-    ("bipedal-walker-poms-no-jacobian", include_str!("../../deploy/experiments/bipedal-walker-poms-no-jacobian.toml")),
-    ("bipedal-walker-poms-pca", include_str!("../../deploy/experiments/bipedal-walker-poms-pca.toml")),
-    ("bipedal-walker-ps-uniform", include_str!("../../deploy/experiments/bipedal-walker-ps-uniform.toml")),
-    ("bipedal-walker-ps-glorot", include_str!("../../deploy/experiments/bipedal-walker-ps-glorot.toml")),
-    ("bipedal-kicker-mape-iso", include_str!("../../deploy/experiments/bipedal-kicker-mape-iso.toml")),
-    ("bipedal-kicker-mape-isolinedd", include_str!("../../deploy/experiments/bipedal-kicker-mape-isolinedd.toml")),
-    ("bipedal-kicker-dde", include_str!("../../deploy/experiments/bipedal-kicker-dde.toml")),
-    ("bipedal-kicker-poms", include_str!("../../deploy/experiments/bipedal-kicker-poms.toml")),
-    ("bipedal-kicker-poms-no-jacobian", include_str!("../../deploy/experiments/bipedal-kicker-poms-no-jacobian.toml")),
-    ("bipedal-kicker-poms-pca", include_str!("../../deploy/experiments/bipedal-kicker-poms-pca.toml")),
-    ("bipedal-kicker-ps-uniform", include_str!("../../deploy/experiments/bipedal-kicker-ps-uniform.toml")),
-    ("bipedal-kicker-ps-glorot", include_str!("../../deploy/experiments/bipedal-kicker-ps-glorot.toml")),
-    ("panda-striker-mape-iso", include_str!("../../deploy/experiments/panda-striker-mape-iso.toml")),
-    ("panda-striker-mape-isolinedd", include_str!("../../deploy/experiments/panda-striker-mape-isolinedd.toml")),
-    ("panda-striker-dde", include_str!("../../deploy/experiments/panda-striker-dde.toml")),
-    ("panda-striker-poms", include_str!("../../deploy/experiments/panda-striker-poms.toml")),
-    ("panda-striker-poms-no-jacobian", include_str!("../../deploy/experiments/panda-striker-poms-no-jacobian.toml")),
-    ("panda-striker-poms-pca", include_str!("../../deploy/experiments/panda-striker-poms-pca.toml")),
-    ("panda-striker-ps-uniform", include_str!("../../deploy/experiments/panda-striker-ps-uniform.toml")),
-    ("panda-striker-ps-glorot", include_str!("../../deploy/experiments/panda-striker-ps-glorot.toml")),
+    (
+        "striker2d-mape-iso",
+        include_str!("../../deploy/experiments/striker2d-mape-iso.toml"),
+    ),
+    (
+        "striker2d-mape-isolinedd",
+        include_str!("../../deploy/experiments/striker2d-mape-isolinedd.toml"),
+    ),
+    (
+        "striker2d-dde",
+        include_str!("../../deploy/experiments/striker2d-dde.toml"),
+    ),
+    (
+        "striker2d-poms",
+        include_str!("../../deploy/experiments/striker2d-poms.toml"),
+    ),
+    (
+        "striker2d-poms-no-jacobian",
+        include_str!("../../deploy/experiments/striker2d-poms-no-jacobian.toml"),
+    ),
+    (
+        "striker2d-poms-pca",
+        include_str!("../../deploy/experiments/striker2d-poms-pca.toml"),
+    ),
+    (
+        "striker2d-ps-uniform",
+        include_str!("../../deploy/experiments/striker2d-ps-uniform.toml"),
+    ),
+    (
+        "striker2d-ps-glorot",
+        include_str!("../../deploy/experiments/striker2d-ps-glorot.toml"),
+    ),
+    (
+        "bipedal-walker-mape-iso",
+        include_str!("../../deploy/experiments/bipedal-walker-mape-iso.toml"),
+    ),
+    (
+        "bipedal-walker-mape-isolinedd",
+        include_str!("../../deploy/experiments/bipedal-walker-mape-isolinedd.toml"),
+    ),
+    (
+        "bipedal-walker-dde",
+        include_str!("../../deploy/experiments/bipedal-walker-dde.toml"),
+    ),
+    (
+        "bipedal-walker-poms",
+        include_str!("../../deploy/experiments/bipedal-walker-poms.toml"),
+    ),
+    (
+        "bipedal-walker-poms-no-jacobian",
+        include_str!("../../deploy/experiments/bipedal-walker-poms-no-jacobian.toml"),
+    ),
+    (
+        "bipedal-walker-poms-pca",
+        include_str!("../../deploy/experiments/bipedal-walker-poms-pca.toml"),
+    ),
+    (
+        "bipedal-walker-ps-uniform",
+        include_str!("../../deploy/experiments/bipedal-walker-ps-uniform.toml"),
+    ),
+    (
+        "bipedal-walker-ps-glorot",
+        include_str!("../../deploy/experiments/bipedal-walker-ps-glorot.toml"),
+    ),
+    (
+        "bipedal-kicker-mape-iso",
+        include_str!("../../deploy/experiments/bipedal-kicker-mape-iso.toml"),
+    ),
+    (
+        "bipedal-kicker-mape-isolinedd",
+        include_str!("../../deploy/experiments/bipedal-kicker-mape-isolinedd.toml"),
+    ),
+    (
+        "bipedal-kicker-dde",
+        include_str!("../../deploy/experiments/bipedal-kicker-dde.toml"),
+    ),
+    (
+        "bipedal-kicker-poms",
+        include_str!("../../deploy/experiments/bipedal-kicker-poms.toml"),
+    ),
+    (
+        "bipedal-kicker-poms-no-jacobian",
+        include_str!("../../deploy/experiments/bipedal-kicker-poms-no-jacobian.toml"),
+    ),
+    (
+        "bipedal-kicker-poms-pca",
+        include_str!("../../deploy/experiments/bipedal-kicker-poms-pca.toml"),
+    ),
+    (
+        "bipedal-kicker-ps-uniform",
+        include_str!("../../deploy/experiments/bipedal-kicker-ps-uniform.toml"),
+    ),
+    (
+        "bipedal-kicker-ps-glorot",
+        include_str!("../../deploy/experiments/bipedal-kicker-ps-glorot.toml"),
+    ),
+    (
+        "panda-striker-mape-iso",
+        include_str!("../../deploy/experiments/panda-striker-mape-iso.toml"),
+    ),
+    (
+        "panda-striker-mape-isolinedd",
+        include_str!("../../deploy/experiments/panda-striker-mape-isolinedd.toml"),
+    ),
+    (
+        "panda-striker-dde",
+        include_str!("../../deploy/experiments/panda-striker-dde.toml"),
+    ),
+    (
+        "panda-striker-poms",
+        include_str!("../../deploy/experiments/panda-striker-poms.toml"),
+    ),
+    (
+        "panda-striker-poms-no-jacobian",
+        include_str!("../../deploy/experiments/panda-striker-poms-no-jacobian.toml"),
+    ),
+    (
+        "panda-striker-poms-pca",
+        include_str!("../../deploy/experiments/panda-striker-poms-pca.toml"),
+    ),
+    (
+        "panda-striker-ps-uniform",
+        include_str!("../../deploy/experiments/panda-striker-ps-uniform.toml"),
+    ),
+    (
+        "panda-striker-ps-glorot",
+        include_str!("../../deploy/experiments/panda-striker-ps-glorot.toml"),
+    ),
 ];
 
 use crate::config::ExperimentSpec;
@@ -98,7 +194,10 @@ mod tests {
         let mut skipped = Vec::new();
         for (name, text) in PRESETS {
             let value: toml::Table = toml::from_str(text).expect("preset is TOML");
-            let env = value.get("env").and_then(|v| v.as_str()).unwrap_or_default();
+            let env = value
+                .get("env")
+                .and_then(|v| v.as_str())
+                .unwrap_or_default();
             // Presets for environments not built on this branch are skipped (only those).
             if env.parse::<EnvKind>().is_err() {
                 skipped.push(*name);
@@ -111,11 +210,17 @@ mod tests {
             checked += 1;
         }
         assert_eq!(PRESETS.len(), 32);
-        assert!(checked >= Algo::ALL.len(), "checked {checked}, skipped {skipped:?}");
+        assert!(
+            checked >= Algo::ALL.len(),
+            "checked {checked}, skipped {skipped:?}"
+        );
         assert!(load("striker2d-nothing").is_err());
         let poms = load("striker2d-poms").expect("loads");
         let s = poms.manifold_settings();
-        assert_eq!((s.hidden_size, s.latent_size, s.sigma_theta), (100, 50, 0.1));
+        assert_eq!(
+            (s.hidden_size, s.latent_size, s.sigma_theta),
+            (100, 50, 0.1)
+        );
         assert_eq!(s.train.learning_rate, 1e-5);
         assert_eq!(s.train.max_epochs, 20_000);
     }

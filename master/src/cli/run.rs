@@ -8,11 +8,11 @@ use clap::Args;
 use poms_envs::EnvKind;
 use poms_master::archive::{GridArchive, Insertion};
 use poms_master::config::{Algo, ExperimentSpec, LatentCovariance};
-use poms_master::presets;
 use poms_master::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use poms_master::evaluator::LocalPool;
 use poms_master::operators::Candidate;
 use poms_master::output::{ArchiveFiles, CoverageCsv, write_archive};
+use poms_master::presets;
 
 use super::progress::Progress;
 
@@ -79,7 +79,7 @@ pub struct RunArgs {
     /// AE Adam learning rate [default: 1e-3; paper 1e-5].
     #[arg(long)]
     ae_learning_rate: Option<f64>,
-    /// AE epochs per refit, at most [default: 300; paper 20,000].
+    /// AE epochs per refit, at most [default: 100; paper 20,000].
     #[arg(long)]
     ae_max_epochs: Option<u64>,
 }
@@ -184,10 +184,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", coverage_path.display()))?;
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = experiment.run(
-        &mut pool,
-        &mut Fanout(vec![&mut coverage, &mut progress]),
-    );
+    let outcome = experiment.run(&mut pool, &mut Fanout(vec![&mut coverage, &mut progress]));
     progress.finish();
     outcome?;
     let seconds = started.elapsed().as_secs_f64();

@@ -6,6 +6,9 @@
 //! with autodiff ([`super::train`]) and copies the result back, so weights carry over from
 //! one refit to the next.
 
+// Dense linear algebra reads most clearly with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use rand::RngExt;
 
 use burn::tensor::activation::elu as burn_elu;
@@ -99,7 +102,12 @@ impl Autoencoder {
     }
 
     /// Assembles an autoencoder from its layers (after training, say).
-    pub fn from_layers(enc_hidden: Dense, enc_latent: Dense, dec_hidden: Dense, dec_out: Dense) -> Self {
+    pub fn from_layers(
+        enc_hidden: Dense,
+        enc_latent: Dense,
+        dec_hidden: Dense,
+        dec_out: Dense,
+    ) -> Self {
         let out_gram = output_gram(&dec_out);
         let h = out_gram.rows;
         let out_gram_factor = cholesky(&out_gram)
@@ -129,7 +137,11 @@ impl Autoencoder {
     /// (O(PHM); [`Manifold::jtj`] avoids forming it).
     pub fn decoder_jacobian(&self, z: &[f64]) -> Matrix {
         let pre = self.decoder_pre(z);
-        let (m, h, p) = (self.dec_hidden.inputs, self.hidden_size(), self.dec_out.outputs);
+        let (m, h, p) = (
+            self.dec_hidden.inputs,
+            self.hidden_size(),
+            self.dec_out.outputs,
+        );
         let mut jac = Matrix::zeros(p, m);
         // J[p][m] = Σ_h W4[h, p] a_h W3[m, h]
         for hi in 0..h {
@@ -169,7 +181,10 @@ fn batch_forward(rows: Vec<f32>, n: usize, layers: &[(&Dense, bool)]) -> Vec<f32
             TensorData::new(layer.weight.clone(), [layer.inputs, layer.outputs]),
             &device,
         );
-        let b = Tensor::<2>::from_data(TensorData::new(layer.bias.clone(), [1, layer.outputs]), &device);
+        let b = Tensor::<2>::from_data(
+            TensorData::new(layer.bias.clone(), [1, layer.outputs]),
+            &device,
+        );
         x = x.matmul(w) + b;
         if *activate {
             x = burn_elu(x, 1.0);
@@ -185,7 +200,11 @@ fn output_gram(dec_out: &Dense) -> Matrix {
         let wi = &dec_out.weight[i * p..(i + 1) * p];
         for j in i..h {
             let wj = &dec_out.weight[j * p..(j + 1) * p];
-            let v: f64 = wi.iter().zip(wj).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum();
+            let v: f64 = wi
+                .iter()
+                .zip(wj)
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum();
             *g.at_mut(i, j) = v;
             *g.at_mut(j, i) = v;
         }
@@ -210,7 +229,11 @@ impl Manifold for Autoencoder {
 
     fn decode(&self, z: &[f64]) -> Vec<f32> {
         let h: Vec<f64> = self.decoder_pre(z).into_iter().map(elu).collect();
-        self.dec_out.forward(&h).into_iter().map(|v| v as f32).collect()
+        self.dec_out
+            .forward(&h)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect()
     }
 
     fn jacobian(&self, z: &[f64]) -> Matrix {
@@ -243,7 +266,11 @@ impl Manifold for Autoencoder {
     fn encode_batch(&self, params: &[&[f32]]) -> Vec<Vec<f64>> {
         let n = params.len();
         let flat: Vec<f32> = params.iter().flat_map(|p| p.iter().copied()).collect();
-        let out = batch_forward(flat, n, &[(&self.enc_hidden, true), (&self.enc_latent, false)]);
+        let out = batch_forward(
+            flat,
+            n,
+            &[(&self.enc_hidden, true), (&self.enc_latent, false)],
+        );
         out.chunks(self.latent_size().max(1))
             .map(|c| c.iter().map(|v| f64::from(*v)).collect())
             .collect()
@@ -251,9 +278,14 @@ impl Manifold for Autoencoder {
 
     fn decode_batch(&self, zs: &[Vec<f64>]) -> Vec<Vec<f32>> {
         let n = zs.len();
-        let flat: Vec<f32> = zs.iter().flat_map(|z| z.iter().map(|v| *v as f32)).collect();
+        let flat: Vec<f32> = zs
+            .iter()
+            .flat_map(|z| z.iter().map(|v| *v as f32))
+            .collect();
         let out = batch_forward(flat, n, &[(&self.dec_hidden, true), (&self.dec_out, false)]);
-        out.chunks(self.param_size().max(1)).map(<[f32]>::to_vec).collect()
+        out.chunks(self.param_size().max(1))
+            .map(<[f32]>::to_vec)
+            .collect()
     }
 
     /// JᵀJ = B G Bᵀ with B = W3 diag(elu'(pre)) (M × H) and G = W4 W4ᵀ cached.
@@ -305,7 +337,7 @@ mod tests {
     #[test]
     fn jacobian_matches_central_finite_differences() {
         let ae = small();
-        let z: Vec<f64> = ae.encode(&vec![0.3f32; 40]);
+        let z: Vec<f64> = ae.encode(&[0.3f32; 40]);
         let jac = ae.jacobian(&z);
         let eps = 1e-5;
         let mut worst = 0.0f64;
@@ -334,7 +366,11 @@ mod tests {
     fn batched_inference_matches_the_f64_path() {
         let ae = small();
         let rows: Vec<Vec<f32>> = (0..7)
-            .map(|i| (0..40).map(|j| ((i * 40 + j) as f32 * 0.37).sin()).collect())
+            .map(|i| {
+                (0..40)
+                    .map(|j| ((i * 40 + j) as f32 * 0.37).sin())
+                    .collect()
+            })
             .collect();
         let refs: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
         let zs = ae.encode_batch(&refs);
@@ -354,18 +390,18 @@ mod tests {
         let jtj = ae.jtj(&z);
         // F Fᵀ = JᵀJ: apply F to every unit vector e_k of R^H and accumulate.
         let h = ae.jtj_factor_width();
-        let mut ffT = Matrix::zeros(5, 5);
+        let mut ff_t = Matrix::zeros(5, 5);
         for k in 0..h {
             let mut e = vec![0.0; h];
             e[k] = 1.0;
             let col = ae.jtj_factor_times(&z, &e).expect("finite");
             for i in 0..5 {
                 for j in 0..5 {
-                    *ffT.at_mut(i, j) += col[i] * col[j];
+                    *ff_t.at_mut(i, j) += col[i] * col[j];
                 }
             }
         }
-        for (a, b) in ffT.data.iter().zip(&jtj.data) {
+        for (a, b) in ff_t.data.iter().zip(&jtj.data) {
             assert!((a - b).abs() < 1e-6 * (1.0 + b.abs()), "{a} vs {b}");
         }
     }

@@ -4,6 +4,9 @@
 //! (≤ a few hundred), so straightforward loops are fast enough and, unlike a parallel BLAS,
 //! bit-reproducible.
 
+// Dense linear algebra reads most clearly with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::rng::ChaCha8Rng;
@@ -77,7 +80,10 @@ impl Matrix {
     /// The mean of the diagonal (a square matrix's scale).
     pub fn mean_diagonal(&self) -> f64 {
         let n = self.rows.min(self.cols).max(1);
-        (0..self.rows.min(self.cols)).map(|i| self.at(i, i)).sum::<f64>() / n as f64
+        (0..self.rows.min(self.cols))
+            .map(|i| self.at(i, i))
+            .sum::<f64>()
+            / n as f64
     }
 }
 

@@ -14,6 +14,9 @@
 //! every tangent direction), while the parameter-space mutation θ + N(0, σ_Θ² I) uses it as a
 //! **standard deviation**.
 
+// Dense linear algebra reads most clearly with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 pub mod autoencoder;
 pub mod linalg;
 pub mod pca;
@@ -98,7 +101,9 @@ impl std::str::FromStr for LatentCovariance {
         match s {
             "paper" => Ok(Self::Paper),
             "pinv" => Ok(Self::Pinv),
-            other => Err(format!("unknown latent covariance `{other}`; expected paper or pinv")),
+            other => Err(format!(
+                "unknown latent covariance `{other}`; expected paper or pinv"
+            )),
         }
     }
 }
@@ -263,7 +268,11 @@ mod tests {
             }
         }
         for (x, y) in lhs.data.iter().zip(&jtj.data) {
-            assert!((x - sigma * y).abs() < 1e-6 * (1.0 + y.abs()), "{x} vs {}", sigma * y);
+            assert!(
+                (x - sigma * y).abs() < 1e-6 * (1.0 + y.abs()),
+                "{x} vs {}",
+                sigma * y
+            );
         }
     }
 }

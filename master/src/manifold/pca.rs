@@ -39,7 +39,12 @@ impl Pca {
         mean.iter_mut().for_each(|m| *m /= n.max(1) as f64);
         let centred: Vec<Vec<f64>> = data
             .iter()
-            .map(|row| row.iter().zip(&mean).map(|(v, m)| f64::from(*v) - m).collect())
+            .map(|row| {
+                row.iter()
+                    .zip(&mean)
+                    .map(|(v, m)| f64::from(*v) - m)
+                    .collect()
+            })
             .collect();
 
         let k = (latent + OVERSAMPLING).min(p.max(1));
@@ -243,10 +248,14 @@ mod tests {
         orthonormalise(&mut planted, &mut rng);
         let data: Vec<Vec<f32>> = (0..n)
             .map(|_| {
-                let t: Vec<f64> = (0..m).map(|i| (3.0 - i as f64 * 0.5) * {
-                    let z: f64 = StandardNormal.sample(&mut rng);
-                    z
-                }).collect();
+                let t: Vec<f64> = (0..m)
+                    .map(|i| {
+                        (3.0 - i as f64 * 0.5) * {
+                            let z: f64 = StandardNormal.sample(&mut rng);
+                            z
+                        }
+                    })
+                    .collect();
                 (0..p)
                     .map(|r| {
                         let noise: f64 = StandardNormal.sample(&mut rng);
@@ -260,7 +269,12 @@ mod tests {
         // Projection of each planted direction onto the found subspace has norm ≈ 1.
         for c in 0..m {
             let proj: f64 = (0..m)
-                .map(|k| (0..p).map(|r| planted.at(r, c) * pca.basis.at(r, k)).sum::<f64>().powi(2))
+                .map(|k| {
+                    (0..p)
+                        .map(|r| planted.at(r, c) * pca.basis.at(r, k))
+                        .sum::<f64>()
+                        .powi(2)
+                })
                 .sum();
             assert!(proj > 0.999, "planted direction {c} captured {proj}");
         }
@@ -273,7 +287,11 @@ mod tests {
             }
         }
         let back = pca.decode(&pca.encode(&data[0]));
-        let err: f64 = back.iter().zip(&data[0]).map(|(a, b)| f64::from(a - b).powi(2)).sum();
+        let err: f64 = back
+            .iter()
+            .zip(&data[0])
+            .map(|(a, b)| f64::from(a - b).powi(2))
+            .sum();
         assert!(err < 0.05, "reconstruction error {err}");
         assert!(pca.variances[0] > pca.variances[m - 1]);
     }

@@ -175,7 +175,8 @@ pub fn train(
     let n = data.len();
     let mut order: Vec<usize> = (0..n).collect();
     shuffle(&mut order, rng);
-    let test_count = ((n as f64 * config.test_share).round() as usize).clamp(1, n.saturating_sub(1).max(1));
+    let test_count =
+        ((n as f64 * config.test_share).round() as usize).clamp(1, n.saturating_sub(1).max(1));
     let (test_rows, train_rows) = order.split_at(test_count.min(n));
     let mut train_rows = train_rows.to_vec();
     if train_rows.is_empty() {
@@ -321,7 +322,12 @@ mod tests {
             .collect();
         let var: f64 = data
             .iter()
-            .map(|r| r.iter().zip(&mean).map(|(v, m)| (f64::from(*v) - m).powi(2)).sum::<f64>())
+            .map(|r| {
+                r.iter()
+                    .zip(&mean)
+                    .map(|(v, m)| (f64::from(*v) - m).powi(2))
+                    .sum::<f64>()
+            })
             .sum::<f64>()
             / data.len() as f64;
         assert!(last < 0.2 * first, "test loss {first} -> {last}");

@@ -99,7 +99,11 @@ impl Dde {
     pub fn new(shape: PolicyShape, settings: ManifoldSettings) -> Self {
         Self {
             shape,
-            manifold: LearnedManifold::new(ManifoldKind::Autoencoder, settings, shape.param_count()),
+            manifold: LearnedManifold::new(
+                ManifoldKind::Autoencoder,
+                settings,
+                shape.param_count(),
+            ),
             bandit: Ucb1::new(ARMS.len(), 1.0),
             last_arm: None,
         }
@@ -123,7 +127,11 @@ impl Dde {
                 if let Some(m) = self.manifold.get() {
                     let back = m.decode(&m.encode(parent));
                     let alpha: f32 = rng.random_range(0.0..1.0);
-                    let child = parent.iter().zip(&back).map(|(a, r)| a + alpha * (r - a)).collect();
+                    let child = parent
+                        .iter()
+                        .zip(&back)
+                        .map(|(a, r)| a + alpha * (r - a))
+                        .collect();
                     return Some((child, Origin::LatentSpace));
                 }
                 self.child(archive, cell, 1, rng)
@@ -178,7 +186,8 @@ impl Operator for Dde {
             && !candidates.is_empty()
         {
             let inserted = outcomes.iter().filter(|o| o.inserted()).count();
-            self.bandit.update(arm, inserted as f64 / candidates.len() as f64);
+            self.bandit
+                .update(arm, inserted as f64 / candidates.len() as f64);
         }
     }
 
@@ -199,7 +208,11 @@ mod tests {
         let mut rng = stream(4, Stream::Operator);
         for _ in 0..5000 {
             let arm = bandit.choose();
-            let reward = if rng.random_bool(means[arm]) { 1.0 } else { 0.0 };
+            let reward = if rng.random_bool(means[arm]) {
+                1.0
+            } else {
+                0.0
+            };
             bandit.update(arm, reward);
         }
         let best = (0..means.len())

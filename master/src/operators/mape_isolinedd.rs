@@ -96,7 +96,9 @@ mod tests {
     #[test]
     fn moves_along_the_line_between_two_elites() {
         let a = vec![0.0f32; 200];
-        let b: Vec<f32> = (0..200).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let b: Vec<f32> = (0..200)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
         let mut rng = stream(1, Stream::Operator);
         let mut ts = Vec::new();
         for _ in 0..2000 {

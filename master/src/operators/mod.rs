@@ -138,7 +138,9 @@ mod tests {
         spec
     }
 
-    fn run(spec: ExperimentSpec) -> (Vec<(usize, Vec<f32>)>, Vec<Option<f64>>) {
+    type Cells = Vec<(usize, Vec<f32>)>;
+
+    fn run(spec: ExperimentSpec) -> (Cells, Vec<Option<f64>>) {
         let mut experiment = Experiment::new(spec).expect("valid");
         let mut pool = LocalPool::new(2);
         let mut shares = Vec::new();
@@ -157,7 +159,15 @@ mod tests {
         let cells = archive
             .filled_cells()
             .iter()
-            .map(|c| (*c, archive.get(*c).map(|e| e.params.clone()).unwrap_or_default()))
+            .map(|c| {
+                (
+                    *c,
+                    archive
+                        .get(*c)
+                        .map(|e| e.params.clone())
+                        .unwrap_or_default(),
+                )
+            })
             .collect();
         (cells, shares)
     }
@@ -172,8 +182,14 @@ mod tests {
             if matches!(algo, Algo::Poms | Algo::PomsPca | Algo::PomsNoJacobian) {
                 // Region-based mixing: some children in latent space, some in parameter space.
                 let mixed: Vec<f64> = shares.iter().flatten().copied().collect();
-                assert!(mixed.iter().any(|s| *s < 1.0), "{algo}: no latent children {mixed:?}");
-                assert!(mixed.iter().any(|s| *s > 0.0), "{algo}: no parameter children {mixed:?}");
+                assert!(
+                    mixed.iter().any(|s| *s < 1.0),
+                    "{algo}: no latent children {mixed:?}"
+                );
+                assert!(
+                    mixed.iter().any(|s| *s > 0.0),
+                    "{algo}: no parameter children {mixed:?}"
+                );
             }
         }
     }

@@ -125,7 +125,11 @@ impl LearnedManifold {
             }
         }
         self.threshold = total / data.len() as f64;
-        self.spread = low.iter().zip(&high).map(|(l, h)| (h - l).max(0.0)).collect();
+        self.spread = low
+            .iter()
+            .zip(&high)
+            .map(|(l, h)| (h - l).max(0.0))
+            .collect();
         let mut report = report;
         if report.test_loss.is_nan() {
             // PCA: report the archive's mean reconstruction error instead.

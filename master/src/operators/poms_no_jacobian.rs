@@ -11,5 +11,10 @@ use crate::config::ManifoldSettings;
 
 /// The `poms-no-jacobian` operator.
 pub fn poms_no_jacobian(shape: PolicyShape, settings: ManifoldSettings) -> LatentSearch {
-    LatentSearch::new(shape, settings, ManifoldKind::Autoencoder, LatentNoise::Spread)
+    LatentSearch::new(
+        shape,
+        settings,
+        ManifoldKind::Autoencoder,
+        LatentNoise::Spread,
+    )
 }

@@ -31,7 +31,12 @@ impl Operator for PsGlorot {
             .collect()
     }
 
-    fn ask(&mut self, _archive: &GridArchive, count: usize, rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+    fn ask(
+        &mut self,
+        _archive: &GridArchive,
+        count: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Candidate> {
         self.initial_population(self.shape, count, rng)
     }
 }

@@ -20,7 +20,12 @@ impl PsUniform {
 }
 
 impl Operator for PsUniform {
-    fn ask(&mut self, _archive: &GridArchive, count: usize, rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+    fn ask(
+        &mut self,
+        _archive: &GridArchive,
+        count: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Candidate> {
         self.initial_population(self.shape, count, rng)
     }
 }
