@@ -44,6 +44,9 @@ pub struct IterationRecord {
 /// One iteration's record, its candidates and their outcomes.
 pub type Step = (IterationRecord, Vec<Candidate>, Vec<Insertion>);
 
+/// One iteration's record, its candidates and their outcomes.
+pub type Step = (IterationRecord, Vec<Candidate>, Vec<Insertion>);
+
 /// Receives progress as the driver goes.
 pub trait Observer {
     /// Called after every iteration has been applied to the archive.

@@ -225,8 +225,14 @@ impl Manifold for Pca {
         self.basis.clone()
     }
 
+    /// The basis is orthonormal by construction, so JᵀJ = I (checked in the tests).
     fn jtj(&self, _z: &[f64]) -> Matrix {
-        self.basis.gram()
+        Matrix::scaled_identity(self.basis.cols, 1.0)
+    }
+
+    /// F = I.
+    fn jtj_factor_times(&self, _z: &[f64], eps: &[f64]) -> Option<Vec<f64>> {
+        Some(eps.to_vec())
     }
 }
 

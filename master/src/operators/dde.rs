@@ -114,29 +114,27 @@ impl Dde {
         &self.bandit
     }
 
+    /// A child of `parent` by `operator` (1 = Iso+LineDD, 2 = Gaussian; 0 = reconstruction
+    /// crossover with the parent's reconstruction `back`, falling back to 1 without one).
     fn child(
-        &self,
         archive: &GridArchive,
         cell: usize,
         operator: usize,
+        back: Option<&[f32]>,
         rng: &mut ChaCha8Rng,
     ) -> Option<(Vec<f32>, Origin)> {
         let parent = &archive.get(cell)?.params;
-        match operator {
-            0 => {
-                if let Some(m) = self.manifold.get() {
-                    let back = m.decode(&m.encode(parent));
-                    let alpha: f32 = rng.random_range(0.0..1.0);
-                    let child = parent
-                        .iter()
-                        .zip(&back)
-                        .map(|(a, r)| a + alpha * (r - a))
-                        .collect();
-                    return Some((child, Origin::LatentSpace));
-                }
-                self.child(archive, cell, 1, rng)
+        match (operator, back) {
+            (0, Some(back)) => {
+                let alpha: f32 = rng.random_range(0.0..1.0);
+                let child = parent
+                    .iter()
+                    .zip(back)
+                    .map(|(a, r)| a + alpha * (r - a))
+                    .collect();
+                Some((child, Origin::LatentSpace))
             }
-            1 => {
+            (0 | 1, _) => {
                 let other = &archive.get(other_elite(archive, cell, rng))?.params;
                 let child = iso_line_dd(parent, other, ISO_SIGMA, LINE_SIGMA, rng);
                 Some((child, Origin::ParameterSpace))
@@ -160,18 +158,40 @@ impl Operator for Dde {
         let arm = self.bandit.choose();
         self.last_arm = Some(arm);
         let shares = ARMS[arm];
-        parents
-            .into_iter()
-            .filter_map(|cell| {
+        let operators: Vec<usize> = parents
+            .iter()
+            .map(|_| {
                 let u: f64 = rng.random_range(0.0..1.0);
-                let operator = if u < shares[0] {
+                if u < shares[0] {
                     0
                 } else if u < shares[0] + shares[1] {
                     1
                 } else {
                     2
-                };
-                let (params, origin) = self.child(archive, cell, operator, rng)?;
+                }
+            })
+            .collect();
+        // Reconstructions of the crossover parents, as one batch through the AE.
+        let mut backs: Vec<Option<Vec<f32>>> = vec![None; parents.len()];
+        if let Some(m) = self.manifold.get() {
+            let picked: Vec<usize> = (0..parents.len()).filter(|i| operators[*i] == 0).collect();
+            let rows: Vec<&[f32]> = picked
+                .iter()
+                .filter_map(|i| archive.get(parents[*i]).map(|e| e.params.as_slice()))
+                .collect();
+            if rows.len() == picked.len() && !rows.is_empty() {
+                let decoded = m.decode_batch(&m.encode_batch(&rows));
+                for (i, back) in picked.into_iter().zip(decoded) {
+                    backs[i] = Some(back);
+                }
+            }
+        }
+        parents
+            .into_iter()
+            .zip(operators)
+            .zip(backs)
+            .filter_map(|((cell, operator), back)| {
+                let (params, origin) = Self::child(archive, cell, operator, back.as_deref(), rng)?;
                 Some(Candidate {
                     params,
                     parent: Some(cell),
