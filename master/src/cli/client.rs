@@ -152,7 +152,7 @@ pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
         }
         None => {
-            let spec = args.spec.spec();
+            let spec = args.spec.spec()?;
             spec.validate()?;
             toml::to_string(&spec)?
         }

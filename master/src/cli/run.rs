@@ -29,7 +29,7 @@ pub struct RunArgs {
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let spec = args.spec.spec();
+    let spec = args.spec.spec()?;
     spec.validate()?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))
