@@ -8,6 +8,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "poms/v1/evaluation.proto",
         "poms/v1/worker.proto",
         "poms/v1/experiments.proto",
+        "poms/v1/log.proto",
     ];
     for proto in protos {
         println!("cargo:rerun-if-changed={proto}");

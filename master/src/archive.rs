@@ -133,6 +133,18 @@ impl GridArchive {
         bins
     }
 
+    /// Puts `elite` into `cell` without a coin flip (replaying a log: the log says who
+    /// won). Returns whether the cell was empty; `None` when `cell` is off the grid.
+    pub fn place(&mut self, cell: usize, elite: Elite) -> Option<bool> {
+        let slot = self.cells.get_mut(cell)?;
+        let was_empty = slot.is_none();
+        *slot = Some(elite);
+        if was_empty {
+            self.filled.push(cell);
+        }
+        Some(was_empty)
+    }
+
     /// Offers one evaluated candidate. The coin flip is drawn only on a collision, so the
     /// archive's stream advances identically in every run of the same experiment.
     pub fn offer(

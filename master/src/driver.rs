@@ -7,7 +7,7 @@
 //! in candidate order once the whole batch is back, so the outcome is a pure function of
 //! the spec, whichever evaluator ran the rollouts and in whatever order they finished.
 
-use poms_envs::EnvSpec;
+use poms_envs::{EnvSpec, Evaluation};
 
 use crate::archive::{GridArchive, Insertion};
 use crate::config::{ExperimentSpec, SpecError};
@@ -50,10 +50,22 @@ pub struct Iteration {
     pub candidates: Vec<Candidate>,
     /// What the archive did with each child, in the same order.
     pub outcomes: Vec<Insertion>,
+    /// The children's evaluations, in the same order.
+    pub evaluations: Vec<Evaluation>,
 }
 
 /// Receives progress as the driver goes.
 pub trait Observer {
+    /// Called with an iteration's raw evaluations (in candidate order) just before
+    /// [`Observer::iteration`] reports the same iteration; ignored unless overridden.
+    fn evaluated(
+        &mut self,
+        _record: &IterationRecord,
+        _evaluations: &[Evaluation],
+    ) -> Result<(), ObserverError> {
+        Ok(())
+    }
+
     /// Called after every iteration has been applied to the archive.
     fn iteration(
         &mut self,
@@ -215,6 +227,7 @@ impl Experiment {
             record,
             candidates,
             outcomes,
+            evaluations,
         }))
     }
 
@@ -225,6 +238,9 @@ impl Experiment {
         observer: &mut dyn Observer,
     ) -> Result<(), DriverError> {
         while let Some(step) = self.step(evaluator)? {
+            observer
+                .evaluated(&step.record, &step.evaluations)
+                .map_err(DriverError::Observer)?;
             observer
                 .iteration(
                     &step.record,

@@ -10,11 +10,13 @@
 //!   their spec and seed.
 //! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
 //! - [`output`]: `coverage.csv` and the archive export.
+//! - [`log`]: the MCAP experiment log (`log.mcap`) and `replay`.
 
 pub mod archive;
 pub mod config;
 pub mod driver;
 pub mod evaluator;
+pub mod log;
 pub mod operators;
 pub mod output;
 pub mod results;

@@ -2,6 +2,7 @@
 
 mod client;
 mod progress;
+mod replay;
 mod run;
 mod serve;
 mod spec_args;
@@ -43,6 +44,9 @@ enum Command {
     List(client::ListArgs),
     /// Stop an experiment (its results folder keeps what was done).
     Cancel(client::ExperimentArgs),
+    /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
+    /// with the run's own files; optionally re-run logged elites.
+    Replay(replay::ReplayArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -58,6 +62,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Status(args) => client::status(args),
         Command::List(args) => client::list(args),
         Command::Cancel(args) => client::cancel(args),
+        Command::Replay(args) => replay::replay(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

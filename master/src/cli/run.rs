@@ -6,6 +6,7 @@ use std::time::Instant;
 use clap::Args;
 use poms_master::driver::Experiment;
 use poms_master::evaluator::LocalPool;
+use poms_master::log::LogOptions;
 use poms_master::results;
 
 use super::progress::Progress;
@@ -25,6 +26,9 @@ pub struct RunArgs {
     /// Evaluator threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Log the parameters of every evaluation in log.mcap, not only of inserted policies.
+    #[arg(long)]
+    log_all_params: bool,
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -41,7 +45,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = results::run_into(&mut experiment, &mut pool, &out, &mut progress);
+    let log = LogOptions {
+        all_params: args.log_all_params,
+    };
+    let outcome = results::run_into_with(&mut experiment, &mut pool, &out, &mut progress, log);
     progress.finish();
     outcome?;
     let seconds = started.elapsed().as_secs_f64();

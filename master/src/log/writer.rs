@@ -1,0 +1,326 @@
+//! Writing `log.mcap` as a run goes.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use mcap::records::MessageHeader;
+use mcap::{Compression, WriteOptions, Writer};
+use poms_envs::{Evaluation, Status};
+use poms_proto::v1;
+
+use super::{LogError, topics};
+use crate::archive::{GridArchive, Insertion};
+use crate::config::ExperimentSpec;
+use crate::driver::{IterationRecord, Observer, ObserverError};
+use crate::operators::{Candidate, Origin, RefitReport};
+
+/// File name of the log inside a results folder.
+pub const LOG_FILE: &str = "log.mcap";
+
+/// What goes into the log beyond the default.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LogOptions {
+    /// Log the parameters of every evaluation, not only of inserted policies.
+    pub all_params: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Channel {
+    id: u16,
+    sequence: u32,
+}
+
+/// Writes the experiment log; an [`Observer`] of the run.
+///
+/// Messages of an iteration are written once it is back: its refit (if the iteration opens
+/// a loop with one), its evaluations in candidate order, the policies taken in (or all of
+/// them), then its metrics. A new loop first closes the current chunk, so a crash loses at
+/// most the loop in progress.
+pub struct LogWriter {
+    writer: Writer<BufWriter<File>>,
+    spec: Channel,
+    evaluations: Channel,
+    policies: Channel,
+    iterations: Channel,
+    refits: Channel,
+    options: LogOptions,
+    operator: String,
+    pending: Vec<Evaluation>,
+    opened: Instant,
+    last_iteration: Instant,
+    current_loop: u64,
+}
+
+impl std::fmt::Debug for LogWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LogWriter")
+            .field("options", &self.options)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Wall-clock nanoseconds since the Unix epoch (0 if the clock is before it).
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+impl LogWriter {
+    /// Creates (truncates) the log at `path` and writes the spec record.
+    pub fn create(
+        path: &Path,
+        spec: &ExperimentSpec,
+        spec_toml: &str,
+        options: LogOptions,
+    ) -> Result<Self, LogError> {
+        let file = File::create(path).map_err(|source| LogError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut writer = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_threads(0)
+            .profile("poms")
+            .create(BufWriter::new(file))?;
+        let mut channel = |message: &str, topic: &str| -> Result<Channel, LogError> {
+            let schema = writer.add_schema(
+                &format!("poms.v1.{message}"),
+                "protobuf",
+                poms_proto::FILE_DESCRIPTOR_SET,
+            )?;
+            let id = writer.add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
+            Ok(Channel { id, sequence: 0 })
+        };
+        let spec_channel = channel("ExperimentSpecRecord", topics::SPEC)?;
+        let evaluations = channel("EvaluationRecord", topics::EVALUATIONS)?;
+        let policies = channel("PolicyRecord", topics::POLICIES)?;
+        let iterations = channel("IterationMetrics", topics::ITERATIONS)?;
+        let refits = channel("ManifoldRefit", topics::REFITS)?;
+        let env = spec.env.spec();
+        let now = Instant::now();
+        let mut log = Self {
+            writer,
+            spec: spec_channel,
+            evaluations,
+            policies,
+            iterations,
+            refits,
+            options,
+            operator: spec.algo.name().to_owned(),
+            pending: Vec::new(),
+            opened: now,
+            last_iteration: now,
+            current_loop: 0,
+        };
+        let record = v1::ExperimentSpecRecord {
+            spec_toml: spec_toml.to_owned(),
+            env: spec.env.name().to_owned(),
+            algo: spec.algo.name().to_owned(),
+            seed: spec.seed,
+            task_seed: spec.task_seed,
+            param_count: u32::try_from(env.param_count()).unwrap_or(u32::MAX),
+            cell_count: GridArchive::new(env.grid).cell_count() as u64,
+            all_params: options.all_params,
+            writer_version: env!("CARGO_PKG_VERSION").to_owned(),
+        };
+        let mut channel = log.spec;
+        log.write(&mut channel, now_ns(), &record)?;
+        log.spec = channel;
+        log.writer.flush()?;
+        Ok(log)
+    }
+
+    fn write(
+        &mut self,
+        channel: &mut Channel,
+        time_ns: u64,
+        message: &impl prost::Message,
+    ) -> Result<(), LogError> {
+        let header = MessageHeader {
+            channel_id: channel.id,
+            sequence: channel.sequence,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        channel.sequence = channel.sequence.wrapping_add(1);
+        self.writer
+            .write_to_known_channel(&header, &message.encode_to_vec())?;
+        Ok(())
+    }
+
+    /// Logs a refit of a learned model that opened `loop_index`: the hook for manifold
+    /// operators (see [`refit_record`] for what is filled in).
+    pub fn write_refit(&mut self, refit: &v1::ManifoldRefit) -> Result<(), LogError> {
+        let mut channel = self.refits;
+        let result = self.write(&mut channel, now_ns(), refit);
+        self.refits = channel;
+        result
+    }
+
+    /// Logs one finished iteration.
+    pub fn write_iteration(
+        &mut self,
+        record: &IterationRecord,
+        candidates: &[Candidate],
+        evaluations: &[Evaluation],
+        outcomes: &[Insertion],
+    ) -> Result<(), LogError> {
+        let time = now_ns();
+        if record.loop_index != self.current_loop {
+            // Close the previous loop's chunk so a crash keeps it.
+            self.writer.flush()?;
+            self.current_loop = record.loop_index;
+        }
+        if let Some(report) = &record.refit {
+            self.write_refit(&refit_record(record.loop_index, report))?;
+        }
+        let first_id = record.evaluations - candidates.len() as u64;
+        let mut evaluation_channel = self.evaluations;
+        let mut policy_channel = self.policies;
+        for (index, ((candidate, evaluation), outcome)) in
+            candidates.iter().zip(evaluations).zip(outcomes).enumerate()
+        {
+            let evaluation_id = first_id + index as u64;
+            let message = v1::EvaluationRecord {
+                evaluation_id,
+                r#loop: record.loop_index,
+                iteration: record.iteration,
+                parent_cell: candidate.parent.map(|c| c as u64),
+                operator: self.operator.clone(),
+                origin: origin_to_wire(candidate.origin) as i32,
+                descriptor: evaluation.descriptor.clone(),
+                cell: outcome.cell().map(|c| c as u64),
+                outcome: outcome_to_wire(*outcome) as i32,
+                steps: evaluation.steps,
+                status: status_to_wire(evaluation.status) as i32,
+            };
+            self.write(&mut evaluation_channel, time, &message)?;
+            if outcome.inserted() || self.options.all_params {
+                let policy = v1::PolicyRecord {
+                    evaluation_id,
+                    cell: outcome.cell().map(|c| c as u64),
+                    inserted: outcome.inserted(),
+                    params: packed(&candidate.params),
+                };
+                self.write(&mut policy_channel, time, &policy)?;
+            }
+        }
+        self.evaluations = evaluation_channel;
+        self.policies = policy_channel;
+
+        let now = Instant::now();
+        let seconds = now.duration_since(self.last_iteration).as_secs_f64();
+        self.last_iteration = now;
+        let metrics = v1::IterationMetrics {
+            evaluations: record.evaluations,
+            r#loop: record.loop_index,
+            iteration: record.iteration,
+            filled: record.filled as u64,
+            coverage: record.coverage,
+            new_cells: record.new_cells as u64,
+            replaced: record.replaced as u64,
+            failed: record.failed as u64,
+            parameter_space_share: record.parameter_space_share,
+            refit_test_loss: record.refit.map(|r| r.test_loss),
+            refit_epochs: record.refit.map(|r| r.epochs),
+            evaluations_per_second: if seconds > 0.0 {
+                candidates.len() as f64 / seconds
+            } else {
+                0.0
+            },
+            elapsed_seconds: now.duration_since(self.opened).as_secs_f64(),
+        };
+        let mut channel = self.iterations;
+        let result = self.write(&mut channel, time, &metrics);
+        self.iterations = channel;
+        result
+    }
+
+    /// Closes the last chunk and writes the summary and footer.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.writer.finish()?;
+        Ok(())
+    }
+}
+
+/// The [`v1::ManifoldRefit`] logged for a refit that opened `loop_index`.
+///
+/// Hook for the manifold operators: today a [`RefitReport`] carries the test loss and the
+/// epoch count; when it also carries the loss curves and the weights, pack them here with
+/// [`poms_proto::pack_f32`] into `train_loss_curve`, `test_loss_curve` and `weights`.
+pub fn refit_record(loop_index: u64, report: &RefitReport) -> v1::ManifoldRefit {
+    v1::ManifoldRefit {
+        r#loop: loop_index,
+        test_loss: report.test_loss,
+        epochs: report.epochs,
+        train_loss_curve: Vec::new(),
+        test_loss_curve: Vec::new(),
+        weights: Vec::new(),
+    }
+}
+
+impl Observer for LogWriter {
+    fn evaluated(
+        &mut self,
+        _: &IterationRecord,
+        evaluations: &[Evaluation],
+    ) -> Result<(), ObserverError> {
+        self.pending = evaluations.to_vec();
+        Ok(())
+    }
+
+    fn iteration(
+        &mut self,
+        record: &IterationRecord,
+        candidates: &[Candidate],
+        outcomes: &[Insertion],
+        _: &GridArchive,
+    ) -> Result<(), ObserverError> {
+        let evaluations = std::mem::take(&mut self.pending);
+        if evaluations.len() != candidates.len() {
+            return Err(format!(
+                "the log heard {} evaluations for {} candidates of iteration {}",
+                evaluations.len(),
+                candidates.len(),
+                record.iteration
+            )
+            .into());
+        }
+        Ok(self.write_iteration(record, candidates, &evaluations, outcomes)?)
+    }
+}
+
+fn packed(values: &[f32]) -> Vec<u8> {
+    let mut out = Vec::new();
+    poms_proto::pack_f32(values, &mut out);
+    out
+}
+
+pub(crate) fn origin_to_wire(origin: Origin) -> v1::Origin {
+    match origin {
+        Origin::Fresh => v1::Origin::Fresh,
+        Origin::ParameterSpace => v1::Origin::ParameterSpace,
+        Origin::LatentSpace => v1::Origin::LatentSpace,
+    }
+}
+
+pub(crate) fn outcome_to_wire(outcome: Insertion) -> v1::InsertionOutcome {
+    match outcome {
+        Insertion::NewCell { .. } => v1::InsertionOutcome::NewCell,
+        Insertion::Replaced { .. } => v1::InsertionOutcome::Replaced,
+        Insertion::Kept { .. } => v1::InsertionOutcome::Kept,
+        Insertion::Failed => v1::InsertionOutcome::Failed,
+    }
+}
+
+fn status_to_wire(status: Status) -> v1::EvaluationStatus {
+    match status {
+        Status::Ok => v1::EvaluationStatus::Ok,
+        Status::Diverged => v1::EvaluationStatus::Diverged,
+        Status::InvalidInput => v1::EvaluationStatus::InvalidInput,
+    }
+}
