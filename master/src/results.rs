@@ -119,7 +119,10 @@ pub fn run_into_with(
     let mut coverage = CoverageCsv::create(&coverage_path).map_err(io(&coverage_path))?;
     let log_path = dir.join(LOG_FILE);
     let mut log = LogWriter::create(&log_path, experiment.spec(), &spec_text, log_options)?;
-    let outcome = experiment.run(evaluator, &mut Fanout(vec![&mut coverage, &mut log, observer]));
+    let outcome = experiment.run(
+        evaluator,
+        &mut Fanout(vec![&mut coverage, &mut log, observer]),
+    );
     // Finish the log even when the run stopped early, so it is a complete MCAP file.
     let finished = log.finish();
     outcome?;

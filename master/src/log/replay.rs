@@ -323,7 +323,10 @@ pub fn replay(log: &Path, options: &ReplayOptions) -> Result<ReplayReport, Repla
                 .and_then(|c| usize::try_from(c).ok())
                 .ok_or_else(|| inconsistent(&at, "no cell for a successful evaluation"))?;
             if archive.cell_of(&e.descriptor) != Some(cell) {
-                return Err(inconsistent(at, format!("descriptor is not in cell {cell}")));
+                return Err(inconsistent(
+                    at,
+                    format!("descriptor is not in cell {cell}"),
+                ));
             }
             let filled = archive.get(cell).is_some();
             match outcome {
