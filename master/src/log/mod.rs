@@ -16,7 +16,9 @@ mod reader;
 pub mod replay;
 mod writer;
 
-pub use reader::{LogContents, read_log, read_log_file};
+pub use reader::{
+    LogContents, LogMessage, ReadEnd, read_log, read_log_file, stream_log, stream_log_file,
+};
 pub use replay::{ReplayError, ReplayOptions, ReplayReport, replay};
 pub use writer::{LOG_FILE, LogOptions, LogWriter, refit_record};
 

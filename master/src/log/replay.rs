@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use poms_envs::Status;
 use poms_proto::v1;
 
-use super::{LogError, read_log_file};
+use super::{LogError, LogMessage, stream_log_file};
 use crate::archive::{Elite, GridArchive};
 use crate::config::ExperimentSpec;
 use crate::driver::IterationRecord;
@@ -174,6 +174,19 @@ impl ReplayReport {
     }
 }
 
+impl ReplayReport {
+    /// Whether any file was compared or any elite re-run.
+    pub fn compared_anything(&self) -> bool {
+        !self.cells.is_empty()
+            || self.files.iter().any(|f| {
+                matches!(
+                    f.verdict,
+                    Verdict::Identical | Verdict::Prefix { .. } | Verdict::Differs { .. }
+                )
+            })
+    }
+}
+
 impl fmt::Display for ReplayReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "log: {}", self.log.display())?;
@@ -246,6 +259,8 @@ impl fmt::Display for ReplayReport {
             "verdict: {}",
             if !self.passed() {
                 "FAILED"
+            } else if !self.compared_anything() {
+                "rebuilt, but nothing to compare it with"
             } else if self.complete {
                 "replay reproduces the run"
             } else {
@@ -264,133 +279,58 @@ pub fn default_out(log: &Path) -> PathBuf {
 /// Rebuilds the plain results from the log at `log`, writes them to the output folder,
 /// compares them with the run's own files beside the log and re-runs the asked elites.
 pub fn replay(log: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
-    let contents = read_log_file(log)?;
-    let Some(spec_record) = contents.spec.clone() else {
-        return Err(LogError::NotPomsLog(match &contents.damage {
+    let mut rebuild: Option<Rebuild> = None;
+    let mut pending = Pending::default();
+    let end = stream_log_file(log, |message| {
+        let Some(state) = rebuild.as_mut() else {
+            return match message {
+                LogMessage::Spec(spec) => {
+                    rebuild = Some(Rebuild::new(spec)?);
+                    Ok(())
+                }
+                _ => Err(inconsistent(
+                    "the start of the log",
+                    "a message comes before the experiment spec",
+                )),
+            };
+        };
+        match message {
+            LogMessage::Spec(_) => {}
+            LogMessage::Evaluation(e) => {
+                state.evaluations_read += 1;
+                pending.evaluations.push(e);
+            }
+            LogMessage::Policy(p) => {
+                pending.policies.insert(p.evaluation_id, p);
+            }
+            LogMessage::Refit(r) => {
+                state.refits.insert(r.r#loop, (r.test_loss, r.epochs));
+            }
+            LogMessage::Iteration(metrics) => {
+                state.apply(&metrics, &pending)?;
+                pending = Pending::default();
+            }
+        }
+        Ok(())
+    })?;
+    let Some(Rebuild {
+        spec_record,
+        spec,
+        archive,
+        elite_ids,
+        records,
+        evaluations_read,
+        next_id,
+        ..
+    }) = rebuild
+    else {
+        return Err(LogError::NotPomsLog(match &end.damage {
             Some(damage) => format!("no experiment spec could be read ({damage})"),
             None => "it has no /spec message".to_owned(),
         })
         .into());
     };
-    let spec: ExperimentSpec = toml::from_str(&spec_record.spec_toml)
-        .map_err(|e| inconsistent("the spec", format!("spec_toml does not parse: {e}")))?;
-    let env = spec.env.spec();
-    let param_count = env.param_count();
-    let mut archive = GridArchive::new(env.grid);
-
-    let policies: HashMap<u64, &v1::PolicyRecord> = contents
-        .policies
-        .iter()
-        .map(|p| (p.evaluation_id, p))
-        .collect();
-    let refits: HashMap<u64, &v1::ManifoldRefit> =
-        contents.refits.iter().map(|r| (r.r#loop, r)).collect();
-    let mut elite_ids: HashMap<usize, u64> = HashMap::new();
-    let mut records = Vec::new();
-    let mut evaluations = contents.evaluations.iter().peekable();
-    let mut next_id = 0u64;
-    let mut previous_loop = None;
-    for metrics in &contents.iterations {
-        let at = format!("iteration {}", metrics.iteration);
-        let mut batch = Vec::new();
-        while let Some(e) = evaluations.next_if(|e| e.iteration == metrics.iteration) {
-            batch.push(e);
-        }
-        if batch.is_empty() {
-            return Err(inconsistent(at, "no evaluations logged for it"));
-        }
-        let (mut new_cells, mut replaced, mut failed, mut parameter, mut latent) = (0, 0, 0, 0, 0);
-        for e in &batch {
-            let at = format!("evaluation {}", e.evaluation_id);
-            if e.evaluation_id != next_id {
-                return Err(inconsistent(at, format!("expected evaluation {next_id}")));
-            }
-            next_id += 1;
-            match v1::Origin::try_from(e.origin) {
-                Ok(v1::Origin::ParameterSpace) => parameter += 1,
-                Ok(v1::Origin::LatentSpace) => latent += 1,
-                Ok(v1::Origin::Fresh) => {}
-                _ => return Err(inconsistent(at, format!("unknown origin {}", e.origin))),
-            }
-            let outcome = v1::InsertionOutcome::try_from(e.outcome)
-                .map_err(|_| inconsistent(&at, format!("unknown outcome {}", e.outcome)))?;
-            if outcome == v1::InsertionOutcome::Failed {
-                failed += 1;
-                continue;
-            }
-            let cell = e
-                .cell
-                .and_then(|c| usize::try_from(c).ok())
-                .ok_or_else(|| inconsistent(&at, "no cell for a successful evaluation"))?;
-            if archive.cell_of(&e.descriptor) != Some(cell) {
-                return Err(inconsistent(
-                    at,
-                    format!("descriptor is not in cell {cell}"),
-                ));
-            }
-            let filled = archive.get(cell).is_some();
-            match outcome {
-                v1::InsertionOutcome::NewCell | v1::InsertionOutcome::Replaced => {
-                    let is_new = outcome == v1::InsertionOutcome::NewCell;
-                    if filled == is_new {
-                        return Err(inconsistent(
-                            at,
-                            format!("{outcome:?} but cell {cell} filled: {filled}"),
-                        ));
-                    }
-                    let policy = policies.get(&e.evaluation_id).ok_or_else(|| {
-                        inconsistent(&at, "inserted but its parameters are not logged")
-                    })?;
-                    let params = poms_proto::unpack_f32(&policy.params, param_count)
-                        .map_err(|err| inconsistent(&at, format!("parameters: {err}")))?;
-                    archive.place(
-                        cell,
-                        Elite {
-                            params,
-                            descriptor: e.descriptor.clone(),
-                        },
-                    );
-                    elite_ids.insert(cell, e.evaluation_id);
-                    if is_new {
-                        new_cells += 1;
-                    } else {
-                        replaced += 1;
-                    }
-                }
-                _ => {
-                    if !filled {
-                        return Err(inconsistent(at, format!("kept in empty cell {cell}")));
-                    }
-                }
-            }
-        }
-        let opens_loop = previous_loop != Some(metrics.r#loop);
-        previous_loop = Some(metrics.r#loop);
-        let refit = refits
-            .get(&metrics.r#loop)
-            .filter(|_| opens_loop)
-            .map(|r| RefitReport {
-                test_loss: r.test_loss,
-                epochs: r.epochs,
-            });
-        let mutated = parameter + latent;
-        let record = IterationRecord {
-            evaluations: next_id,
-            loop_index: metrics.r#loop,
-            iteration: metrics.iteration,
-            filled: archive.filled_count(),
-            coverage: archive.coverage(),
-            new_cells,
-            replaced,
-            failed,
-            parameter_space_share: (mutated > 0).then(|| parameter as f64 / mutated as f64),
-            refit,
-        };
-        check_metrics(&record, metrics)?;
-        records.push(record);
-    }
-    let evaluations_read = contents.evaluations.len() as u64;
-    let complete = contents.damage.is_none() && next_id == spec.evals;
+    let complete = end.damage.is_none() && next_id == spec.evals;
 
     let out = options.out.clone().unwrap_or_else(|| default_out(log));
     let run_dir = log.parent().unwrap_or(Path::new(".")).to_owned();
@@ -441,11 +381,166 @@ pub fn replay(log: &Path, options: &ReplayOptions) -> Result<ReplayReport, Repla
         evaluations_applied: next_id,
         iterations: records.len() as u64,
         filled: archive.filled_count(),
-        damage: contents.damage,
+        damage: end.damage,
         complete,
         files: checks,
         cells,
     })
+}
+
+/// The messages of the iteration being read, applied when its metrics arrive.
+#[derive(Default)]
+struct Pending {
+    evaluations: Vec<v1::EvaluationRecord>,
+    policies: HashMap<u64, v1::PolicyRecord>,
+}
+
+/// The archive and coverage curve rebuilt so far.
+struct Rebuild {
+    spec_record: v1::ExperimentSpecRecord,
+    spec: ExperimentSpec,
+    param_count: usize,
+    archive: GridArchive,
+    /// The evaluation that put each cell's elite there.
+    elite_ids: HashMap<usize, u64>,
+    /// Refits by the loop they opened: (test loss, epochs).
+    refits: HashMap<u64, (f64, u64)>,
+    records: Vec<IterationRecord>,
+    evaluations_read: u64,
+    next_id: u64,
+    previous_loop: Option<u64>,
+}
+
+impl Rebuild {
+    fn new(spec_record: v1::ExperimentSpecRecord) -> Result<Self, ReplayError> {
+        let spec: ExperimentSpec = toml::from_str(&spec_record.spec_toml)
+            .map_err(|e| inconsistent("the spec", format!("spec_toml does not parse: {e}")))?;
+        let env = spec.env.spec();
+        Ok(Self {
+            param_count: env.param_count(),
+            archive: GridArchive::new(env.grid),
+            spec_record,
+            spec,
+            elite_ids: HashMap::new(),
+            refits: HashMap::new(),
+            records: Vec::new(),
+            evaluations_read: 0,
+            next_id: 0,
+            previous_loop: None,
+        })
+    }
+
+    /// Applies one complete iteration: its evaluations in order, then checks its metrics.
+    fn apply(
+        &mut self,
+        metrics: &v1::IterationMetrics,
+        pending: &Pending,
+    ) -> Result<(), ReplayError> {
+        let at = format!("iteration {}", metrics.iteration);
+        if pending.evaluations.is_empty() {
+            return Err(inconsistent(at, "no evaluations logged for it"));
+        }
+        let (mut new_cells, mut replaced, mut failed, mut parameter, mut latent) = (0, 0, 0, 0, 0);
+        for e in &pending.evaluations {
+            let at = format!("evaluation {}", e.evaluation_id);
+            if e.iteration != metrics.iteration {
+                return Err(inconsistent(
+                    at,
+                    format!(
+                        "logged for iteration {} among those of iteration {}",
+                        e.iteration, metrics.iteration
+                    ),
+                ));
+            }
+            if e.evaluation_id != self.next_id {
+                return Err(inconsistent(
+                    at,
+                    format!("expected evaluation {}", self.next_id),
+                ));
+            }
+            self.next_id += 1;
+            match v1::Origin::try_from(e.origin) {
+                Ok(v1::Origin::ParameterSpace) => parameter += 1,
+                Ok(v1::Origin::LatentSpace) => latent += 1,
+                Ok(v1::Origin::Fresh) => {}
+                _ => return Err(inconsistent(at, format!("unknown origin {}", e.origin))),
+            }
+            let outcome = v1::InsertionOutcome::try_from(e.outcome)
+                .map_err(|_| inconsistent(&at, format!("unknown outcome {}", e.outcome)))?;
+            if outcome == v1::InsertionOutcome::Failed {
+                failed += 1;
+                continue;
+            }
+            let cell = e
+                .cell
+                .and_then(|c| usize::try_from(c).ok())
+                .ok_or_else(|| inconsistent(&at, "no cell for a successful evaluation"))?;
+            if self.archive.cell_of(&e.descriptor) != Some(cell) {
+                return Err(inconsistent(
+                    at,
+                    format!("descriptor is not in cell {cell}"),
+                ));
+            }
+            let filled = self.archive.get(cell).is_some();
+            match outcome {
+                v1::InsertionOutcome::NewCell | v1::InsertionOutcome::Replaced => {
+                    let is_new = outcome == v1::InsertionOutcome::NewCell;
+                    if filled == is_new {
+                        return Err(inconsistent(
+                            at,
+                            format!("{outcome:?} but cell {cell} filled: {filled}"),
+                        ));
+                    }
+                    let policy = pending.policies.get(&e.evaluation_id).ok_or_else(|| {
+                        inconsistent(&at, "inserted but its parameters are not logged")
+                    })?;
+                    let params = poms_proto::unpack_f32(&policy.params, self.param_count)
+                        .map_err(|err| inconsistent(&at, format!("parameters: {err}")))?;
+                    self.archive.place(
+                        cell,
+                        Elite {
+                            params,
+                            descriptor: e.descriptor.clone(),
+                        },
+                    );
+                    self.elite_ids.insert(cell, e.evaluation_id);
+                    if is_new {
+                        new_cells += 1;
+                    } else {
+                        replaced += 1;
+                    }
+                }
+                _ => {
+                    if !filled {
+                        return Err(inconsistent(at, format!("kept in empty cell {cell}")));
+                    }
+                }
+            }
+        }
+        let opens_loop = self.previous_loop != Some(metrics.r#loop);
+        self.previous_loop = Some(metrics.r#loop);
+        let refit = self
+            .refits
+            .get(&metrics.r#loop)
+            .filter(|_| opens_loop)
+            .map(|&(test_loss, epochs)| RefitReport { test_loss, epochs });
+        let mutated = parameter + latent;
+        let record = IterationRecord {
+            evaluations: self.next_id,
+            loop_index: metrics.r#loop,
+            iteration: metrics.iteration,
+            filled: self.archive.filled_count(),
+            coverage: self.archive.coverage(),
+            new_cells,
+            replaced,
+            failed,
+            parameter_space_share: (mutated > 0).then(|| parameter as f64 / mutated as f64),
+            refit,
+        };
+        check_metrics(&record, metrics)?;
+        self.records.push(record);
+        Ok(())
+    }
 }
 
 fn check_metrics(record: &IterationRecord, m: &v1::IterationMetrics) -> Result<(), ReplayError> {
