@@ -375,3 +375,90 @@ fn corrupted_logs_and_other_files_never_panic() {
         assert!(error.to_string().contains("not an MCAP file"), "{error}");
     }
 }
+
+#[test]
+fn refits_are_logged_and_replayed_into_the_coverage_columns() {
+    use poms_envs::{Evaluation, Status};
+    use poms_master::archive::Insertion;
+    use poms_master::driver::IterationRecord;
+    use poms_master::operators::{Candidate, Origin, RefitReport};
+    use poms_master::output::CoverageCsv;
+
+    let dir = scratch("refit");
+    let mut spec = small_spec(4);
+    spec.initial_population = 2;
+    spec.batch_size = 2;
+    let spec_toml = toml::to_string(&spec).expect("toml");
+    std::fs::write(dir.join("spec.toml"), &spec_toml).expect("spec");
+    let mut writer = log::LogWriter::create(
+        &dir.join(LOG_FILE),
+        &spec,
+        &spec_toml,
+        LogOptions::default(),
+    )
+    .expect("log");
+    let mut coverage = CoverageCsv::create(&dir.join("coverage.csv")).expect("csv");
+    let cells = poms_master::archive::GridArchive::new(spec.env.spec().grid).cell_count();
+    for (iteration, origin, refit) in [
+        (0u64, Origin::Fresh, None),
+        (
+            1,
+            Origin::LatentSpace,
+            Some(RefitReport {
+                test_loss: 0.125,
+                epochs: 7,
+            }),
+        ),
+    ] {
+        let record = IterationRecord {
+            evaluations: 2 * (iteration + 1),
+            loop_index: iteration,
+            iteration,
+            filled: 0,
+            coverage: 0.0 / cells as f64,
+            new_cells: 0,
+            replaced: 0,
+            failed: 2,
+            parameter_space_share: (origin != Origin::Fresh).then_some(0.0),
+            refit,
+        };
+        let candidates = vec![
+            Candidate {
+                params: vec![0.5; 3],
+                parent: None,
+                origin,
+            };
+            2
+        ];
+        let evaluations = vec![
+            Evaluation {
+                status: Status::Diverged,
+                steps: 3,
+                descriptor: Vec::new(),
+            };
+            2
+        ];
+        writer
+            .write_iteration(&record, &candidates, &evaluations, &[Insertion::Failed; 2])
+            .expect("writes");
+        coverage.write(&record).expect("row");
+    }
+    writer.finish().expect("finish");
+    drop(coverage);
+
+    let contents = log::read_log_file(&dir.join(LOG_FILE)).expect("reads");
+    assert_eq!(contents.refits.len(), 1);
+    assert_eq!(contents.refits[0].r#loop, 1);
+    assert_eq!(contents.refits[0].epochs, 7);
+    let options = ReplayOptions {
+        out: Some(dir.join("replay")),
+        ..ReplayOptions::default()
+    };
+    let report = replay(&dir.join(LOG_FILE), &options).expect("replays");
+    assert_eq!(report.files[1].verdict, Verdict::Identical, "{report}");
+    let rows = std::fs::read_to_string(dir.join("replay/coverage.csv")).expect("rebuilt");
+    assert!(
+        rows.lines().nth(2).expect("row 2").ends_with(",0.125,7"),
+        "{rows}"
+    );
+}
