@@ -316,6 +316,7 @@ fn truncated_logs_recover_what_their_complete_chunks_hold() {
                 );
             }
         }
+        let _ = std::fs::remove_dir_all(&dir);
     }
     assert!(
         partial >= 3,
@@ -352,6 +353,7 @@ fn corrupted_logs_and_other_files_never_panic() {
             }
             Err(error) => assert!(!error.to_string().is_empty()),
         }
+        let _ = std::fs::remove_dir_all(&dir);
     }
     assert!(
         damaged_reports > 10,
