@@ -239,9 +239,10 @@ fn poms_loop_share() {
     let (mut latent, mut mutated) = (0usize, 0usize);
     loop {
         let start = Instant::now();
-        let Some((record, candidates, _)) = experiment.step(&mut pool).expect("runs") else {
+        let Some(step) = experiment.step(&mut pool).expect("runs") else {
             break;
         };
+        let (record, candidates) = (step.record, step.candidates);
         if record.loop_index == 0 {
             rollouts_before = pool.seconds;
             continue;

@@ -13,11 +13,13 @@
 //! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
 //! - [`output`]: `coverage.csv` and the archive export.
 //! - [`report`]: figures and tables from many run folders (`poms-master report`).
+//! - [`log`]: the MCAP experiment log (`log.mcap`) and `replay`.
 
 pub mod archive;
 pub mod config;
 pub mod driver;
 pub mod evaluator;
+pub mod log;
 pub mod manifold;
 pub mod operators;
 pub mod output;

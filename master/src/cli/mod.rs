@@ -2,6 +2,7 @@
 
 mod client;
 mod progress;
+mod replay;
 mod report;
 mod run;
 mod serve;
@@ -49,6 +50,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Coverage curves, archive heatmaps and Mann-Whitney tests from many run folders.
     Report(report::ReportArgs),
+    /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
+    /// with the run's own files; optionally re-run logged elites.
+    Replay(replay::ReplayArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -66,6 +70,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Cancel(args) => client::cancel(args),
         Command::Sweep(args) => sweep::sweep(args),
         Command::Report(args) => report::report(args),
+        Command::Replay(args) => replay::replay(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -7,6 +7,7 @@ use clap::Args;
 use poms_master::config::ExperimentSpec;
 use poms_master::driver::Experiment;
 use poms_master::evaluator::LocalPool;
+use poms_master::log::LogOptions;
 use poms_master::results;
 
 use super::progress::Progress;
@@ -26,6 +27,9 @@ pub struct RunArgs {
     /// Evaluator threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Log the parameters of every evaluation in log.mcap, not only of inserted policies.
+    #[arg(long)]
+    log_all_params: bool,
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -35,7 +39,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))
     });
     results::prepare_dir(&out, args.overwrite)?;
-    let done = execute(spec, &out, args.threads)?;
+    let log = LogOptions {
+        all_params: args.log_all_params,
+    };
+    let done = execute(spec, &out, args.threads, log)?;
     println!(
         "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
         done.evaluations,
@@ -71,7 +78,12 @@ pub struct Finished {
 /// one code path of `run` and `sweep`, through [`results::run_into`] like the service).
 /// The archive export is written last, so a folder with it and a `coverage.csv` at the
 /// budget holds a finished run.
-pub fn execute(spec: ExperimentSpec, out: &Path, threads: usize) -> anyhow::Result<Finished> {
+pub fn execute(
+    spec: ExperimentSpec,
+    out: &Path,
+    threads: usize,
+    log: LogOptions,
+) -> anyhow::Result<Finished> {
     let mut experiment = Experiment::new(spec.clone())?;
     let mut pool = LocalPool::new(threads);
     tracing::info!(
@@ -80,7 +92,7 @@ pub fn execute(spec: ExperimentSpec, out: &Path, threads: usize) -> anyhow::Resu
     );
     let mut progress = Progress::new(spec.evals);
     let started = Instant::now();
-    let outcome = results::run_into(&mut experiment, &mut pool, out, &mut progress);
+    let outcome = results::run_into_with(&mut experiment, &mut pool, out, &mut progress, log);
     progress.finish();
     outcome?;
     let archive = experiment.archive();

@@ -17,6 +17,8 @@ use poms_master::config::{Algo, ExperimentSpec};
 use poms_master::output::ArchiveFiles;
 use poms_master::report::runs::{Completeness, completeness};
 
+use poms_master::log::LogOptions;
+
 use super::run::execute;
 
 /// Flags of `sweep`; the schedule flags mean what they mean for `run`.
@@ -165,7 +167,7 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
             }
         }
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let done = execute(spec, &dir, args.threads)
+        let done = execute(spec, &dir, args.threads, LogOptions::default())
             .with_context(|| format!("running {}", dir.display()))?;
         println!(
             "{label}: done, {} evaluations in {:.1} s, coverage {:.2}%",
