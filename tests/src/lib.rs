@@ -62,6 +62,49 @@ pub fn master_output(args: &[&str]) -> Output {
         .expect("poms-master starts")
 }
 
+/// Runs workspace binary `name` with `args` and extra environment `env` to completion,
+/// success or not.
+pub fn run_with_env(name: &str, args: &[&str], env: &[(String, String)]) -> Output {
+    Command::new(binary(name))
+        .args(args)
+        .envs(env.iter().map(|(k, v)| (k, v)))
+        .output()
+        .unwrap_or_else(|e| panic!("{name} starts: {e}"))
+}
+
+/// The workspace's root folder (where `Cargo.toml`, `docker-compose.yml` and `deploy/` are).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lives in the workspace root")
+        .to_owned()
+}
+
+/// A port on 127.0.0.1 that was free a moment ago (bound, then released).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("bind an ephemeral port")
+        .port()
+}
+
+/// The `NAME=value` lines of an env file (`#` comments and blank lines skipped), as
+/// docker-compose's `env_file` reads them.
+pub fn read_env_file(path: &Path) -> Vec<(String, String)> {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let (name, value) = l
+                .split_once('=')
+                .unwrap_or_else(|| panic!("{}: `{l}` is not NAME=value", path.display()));
+            (name.trim().to_owned(), value.to_owned())
+        })
+        .collect()
+}
+
 /// A child process whose stdout lines arrive on a channel; killed when dropped.
 #[derive(Debug)]
 pub struct Process {
@@ -73,12 +116,23 @@ pub struct Process {
 impl Process {
     /// Starts `binary` with `args`, stdout piped and stderr to `log` (if given).
     pub fn start(binary_name: &str, args: &[&str], log: Option<&Path>) -> Self {
+        Self::start_with_env(binary_name, args, &[], log)
+    }
+
+    /// [`Process::start`] with extra environment variables `env` (name, value).
+    pub fn start_with_env(
+        binary_name: &str,
+        args: &[&str],
+        env: &[(String, String)],
+        log: Option<&Path>,
+    ) -> Self {
         let stderr = match log {
             Some(path) => Stdio::from(std::fs::File::create(path).expect("log file")),
             None => Stdio::null(),
         };
         let mut child = Command::new(binary(binary_name))
             .args(args)
+            .envs(env.iter().map(|(k, v)| (k, v)))
             .stdout(Stdio::piped())
             .stderr(stderr)
             .spawn()

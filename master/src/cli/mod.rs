@@ -1,6 +1,7 @@
 //! Subcommands of `poms-master`.
 
 mod client;
+mod health;
 mod progress;
 mod run;
 mod serve;
@@ -43,6 +44,8 @@ enum Command {
     List(client::ListArgs),
     /// Stop an experiment (its results folder keeps what was done).
     Cancel(client::ExperimentArgs),
+    /// Probe a master's gRPC health (exit 0 when SERVING), for container healthchecks.
+    Health(health::HealthArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -58,6 +61,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Status(args) => client::status(args),
         Command::List(args) => client::list(args),
         Command::Cancel(args) => client::cancel(args),
+        Command::Health(args) => health::health(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
