@@ -91,8 +91,8 @@ pub fn free_port() -> u16 {
 /// The `NAME=value` lines of an env file (`#` comments and blank lines skipped), as
 /// docker-compose's `env_file` reads them.
 pub fn read_env_file(path: &Path) -> Vec<(String, String)> {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     text.lines()
         .map(str::trim)
         .filter(|l| !l.is_empty() && !l.starts_with('#'))

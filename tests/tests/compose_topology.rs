@@ -14,9 +14,7 @@
 
 use std::path::{Path, PathBuf};
 
-use poms_tests::{
-    Process, free_port, read_env_file, run_with_env, temp_dir, workspace_root,
-};
+use poms_tests::{Process, free_port, read_env_file, run_with_env, temp_dir, workspace_root};
 use serde_norway::Value;
 
 const COMPOSE_PORT: &str = "50051";
@@ -44,7 +42,10 @@ struct Service {
 
 fn service(compose: &Value, name: &str) -> Service {
     let service = &compose["services"][name];
-    assert!(service.is_mapping(), "no service `{name}` in docker-compose.yml");
+    assert!(
+        service.is_mapping(),
+        "no service `{name}` in docker-compose.yml"
+    );
     let command = strings(&service["command"], &format!("services.{name}.command"));
     // The env_file is git-ignored (it holds the real token); its committed example stands in.
     let env = match &service["env_file"] {
@@ -123,7 +124,10 @@ fn compose_topology_runs_an_experiment_to_completion() {
     let master = service(&compose, "master");
     let worker = service(&compose, "worker");
     assert!(
-        master.env.iter().any(|(k, v)| k == "POMS_TOKEN" && !v.is_empty()),
+        master
+            .env
+            .iter()
+            .any(|(k, v)| k == "POMS_TOKEN" && !v.is_empty()),
         "the compose env file gives a token"
     );
 
@@ -146,7 +150,10 @@ fn compose_topology_runs_an_experiment_to_completion() {
 
     // The compose healthcheck, as docker would run it (workers wait for it: service_healthy).
     let health_argv = localise(
-        master.healthcheck.as_ref().expect("the master has a healthcheck"),
+        master
+            .healthcheck
+            .as_ref()
+            .expect("the master has a healthcheck"),
         port,
         &results,
     );
@@ -205,7 +212,10 @@ fn compose_topology_runs_an_experiment_to_completion() {
         String::from_utf8_lossy(&submitted.stderr)
     );
     let id = String::from_utf8_lossy(&submitted.stdout).trim().to_owned();
-    assert!(!id.is_empty() && !id.contains(char::is_whitespace), "id `{id}`");
+    assert!(
+        !id.is_empty() && !id.contains(char::is_whitespace),
+        "id `{id}`"
+    );
 
     let watched = run_with_env(
         "poms-master",
@@ -219,11 +229,19 @@ fn compose_topology_runs_an_experiment_to_completion() {
         String::from_utf8_lossy(&watched.stderr)
     );
     let last = watch_out.lines().last().unwrap_or_default();
-    assert!(last.contains(" done ") && last.contains("1200/1200 evals"), "{last}");
+    assert!(
+        last.contains(" done ") && last.contains("1200/1200 evals"),
+        "{last}"
+    );
 
     // The results folder on the (stand-in) volume is complete.
     let folder = results.join(&id);
-    for file in ["spec.toml", "coverage.csv", "archive.csv", "archive_params.f32"] {
+    for file in [
+        "spec.toml",
+        "coverage.csv",
+        "archive.csv",
+        "archive_params.f32",
+    ] {
         let len = std::fs::metadata(folder.join(file))
             .unwrap_or_else(|e| panic!("{}: {e}", folder.join(file).display()))
             .len();

@@ -161,12 +161,9 @@ fn host_of(url: &str) -> &str {
 }
 
 fn read_yaml_documents(path: &Path) -> Vec<Value> {
-    let text =
-        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_norway::Deserializer::from_str(&text)
-        .map(|doc| {
-            Value::deserialize(doc).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        })
+        .map(|doc| Value::deserialize(doc).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
         .filter(|v| !v.is_null())
         .collect()
 }
@@ -214,7 +211,8 @@ fn compose() -> Compose {
         match &service["environment"] {
             Value::Mapping(m) => env.extend(m.keys().filter_map(|k| k.as_str().map(str::to_owned))),
             Value::Sequence(items) => env.extend(items.iter().filter_map(|i| {
-                i.as_str().map(|s| s.split('=').next().unwrap_or(s).to_owned())
+                i.as_str()
+                    .map(|s| s.split('=').next().unwrap_or(s).to_owned())
             })),
             _ => {}
         }
@@ -258,7 +256,10 @@ fn compose() -> Compose {
         });
         let test = strings(&service["healthcheck"]["test"], "healthcheck.test");
         if let Some((kind, probe)) = test.split_first() {
-            assert_eq!(kind, "CMD", "{origin}: exec-form healthcheck (no shell in the image)");
+            assert_eq!(
+                kind, "CMD",
+                "{origin}: exec-form healthcheck (no shell in the image)"
+            );
             if let Some(url) = flag_value(probe, "--master") {
                 compose.health_urls.push(url.to_owned());
             }
@@ -281,7 +282,9 @@ fn commented_env_names(path: &Path) -> Vec<String> {
         .map(str::trim)
         .filter_map(|l| l.split_once('=').map(|(k, _)| k))
         .filter(|k| {
-            !k.is_empty() && k.chars().all(|c| c.is_ascii_uppercase() || c == '_' || c.is_ascii_digit())
+            !k.is_empty()
+                && k.chars()
+                    .all(|c| c.is_ascii_uppercase() || c == '_' || c.is_ascii_digit())
         })
         .map(str::to_owned)
         .collect()
@@ -304,10 +307,17 @@ fn compose_uses_only_existing_commands_flags_and_env_and_its_ports_agree() {
     assert_eq!(compose.published_target_ports, vec![port], "published port");
     assert!(!compose.worker_master_urls.is_empty());
     for url in &compose.worker_master_urls {
-        assert_eq!(host_of(url), "master", "workers dial the master service: {url}");
+        assert_eq!(
+            host_of(url),
+            "master",
+            "workers dial the master service: {url}"
+        );
         assert_eq!(port_of(url), port, "worker URL {url}");
     }
-    assert!(!compose.health_urls.is_empty(), "the master has a healthcheck");
+    assert!(
+        !compose.health_urls.is_empty(),
+        "the master has a healthcheck"
+    );
     for url in &compose.health_urls {
         assert_eq!(port_of(url), port, "healthcheck URL {url}");
     }
@@ -325,7 +335,11 @@ fn manifests() -> BTreeMap<String, Vec<Value>> {
     let mut out = BTreeMap::new();
     for entry in std::fs::read_dir(k8s_dir()).expect("deploy/k8s") {
         let path = entry.expect("entry").path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_owned();
+        let name = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default()
+            .to_owned();
         if name.ends_with(".yaml") || name.ends_with(".yml") {
             out.insert(name, read_yaml_documents(&path));
         }
@@ -442,14 +456,7 @@ fn kubernetes_manifests_use_only_existing_commands_flags_and_env_and_ports_agree
                     );
                 }
             }
-            check(
-                &Invocation {
-                    origin,
-                    argv,
-                    env,
-                },
-                &mut helps,
-            );
+            check(&Invocation { origin, argv, env }, &mut helps);
             checked += 1;
         }
     }
@@ -469,7 +476,10 @@ fn kubernetes_manifests_use_only_existing_commands_flags_and_env_and_ports_agree
         .iter()
         .find(|s| s["metadata"]["name"].as_str() == Some("poms-master"))
         .expect("a Service poms-master");
-    assert_eq!(service["spec"]["type"].as_str().unwrap_or("ClusterIP"), "ClusterIP");
+    assert_eq!(
+        service["spec"]["type"].as_str().unwrap_or("ClusterIP"),
+        "ClusterIP"
+    );
     let service_port = &service["spec"]["ports"][0];
     let target = match &service_port["targetPort"] {
         Value::Number(n) => n.as_u64().expect("port") as u16,
@@ -481,10 +491,17 @@ fn kubernetes_manifests_use_only_existing_commands_flags_and_env_and_ports_agree
     };
     assert_eq!(target, *listen, "Service targetPort = master listen port");
     let port = service_port["port"].as_u64().expect("Service port") as u16;
-    assert_eq!(port, *listen, "Service port = master listen port (= compose port)");
+    assert_eq!(
+        port, *listen,
+        "Service port = master listen port (= compose port)"
+    );
     assert!(!worker_urls.is_empty());
     for url in &worker_urls {
-        assert_eq!(host_of(url), name_of(service), "workers dial the Service: {url}");
+        assert_eq!(
+            host_of(url),
+            name_of(service),
+            "workers dial the Service: {url}"
+        );
         assert_eq!(port_of(url), port, "worker URL {url}");
     }
     assert!(!probe_ports.is_empty(), "the master has gRPC health probes");
@@ -561,7 +578,9 @@ fn dockerfile_copies_every_member_and_ships_both_binaries_as_non_root() {
         .expect("a runtime stage");
     for bin in ["poms-master", "poms-worker"] {
         assert!(
-            runtime.lines().any(|l| l.starts_with("COPY --from=") && l.contains(bin)),
+            runtime
+                .lines()
+                .any(|l| l.starts_with("COPY --from=") && l.contains(bin)),
             "the runtime stage ships {bin}"
         );
     }

@@ -42,10 +42,7 @@ pub fn health(args: HealthArgs) -> anyhow::Result<()> {
         tokio::time::timeout(timeout, check(&args))
             .await
             .with_context(|| {
-                format!(
-                    "no health answer from {} within {:?}",
-                    args.master, timeout
-                )
+                format!("no health answer from {} within {:?}", args.master, timeout)
             })?
     })?;
     let shown = if args.service.is_empty() {
@@ -65,8 +62,8 @@ async fn check(args: &HealthArgs) -> anyhow::Result<ServingStatus> {
         .with_context(|| format!("bad --master URL `{}`", args.master))?;
     if let Some(ca) = &args.tls_ca {
         let pem = std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
-        endpoint =
-            endpoint.tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
+        endpoint = endpoint
+            .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
     }
     let channel = endpoint
         .connect()
