@@ -39,8 +39,12 @@ fi
 
 if ! python3 -m kubernetes_validate --version >/dev/null 2>&1 && [ "${POMS_VALIDATE_INSTALL:-1}" != 0 ]; then
     step "installing kubernetes-validate ${KUBERNETES_VALIDATE_VERSION} (PyPI)"
-    python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
-        "kubernetes-validate==${KUBERNETES_VALIDATE_VERSION}"
+    if ! python3 -m pip --version >/dev/null 2>&1; then
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends python3-pip >/dev/null
+    fi
+    # PIP_BREAK_SYSTEM_PACKAGES: in case python3 is Debian's own (PEP 668); harmless otherwise.
+    PIP_BREAK_SYSTEM_PACKAGES=1 python3 -m pip install --quiet --disable-pip-version-check \
+        --root-user-action=ignore "kubernetes-validate==${KUBERNETES_VALIDATE_VERSION}"
 fi
 kubernetes_validate=(python3 -m kubernetes_validate)
 
