@@ -1,6 +1,7 @@
 //! Subcommands of `poms-master`.
 
 mod client;
+mod health;
 mod progress;
 mod replay;
 mod report;
@@ -53,6 +54,8 @@ enum Command {
     /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
+    /// Probe a master's gRPC health (exit 0 when SERVING), for container healthchecks.
+    Health(health::HealthArgs),
 }
 
 /// Parses the command line, runs the subcommand, and maps errors to exit code 1 (2 for
@@ -71,6 +74,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sweep(args) => sweep::sweep(args),
         Command::Report(args) => report::report(args),
         Command::Replay(args) => replay::replay(args),
+        Command::Health(args) => health::health(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
