@@ -1,25 +1,13 @@
 //! Bipedal-Walker: pinned sizes, a golden descriptor, determinism, and physics a fake
 //! could not pass.
 
-use std::collections::BTreeSet;
+mod common;
 
+use common::lcg_params;
 use poms_envs::bipedal::walker::BipedalWalker;
 use poms_envs::{EnvKind, Status, Task, rollout, rollout_traced};
 
 const KIND: EnvKind = EnvKind::BipedalWalker;
-
-/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams).
-fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
-    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
 
 #[test]
 fn sizes_are_pinned() {
@@ -149,32 +137,17 @@ const LIMIT_OVERRUN: f32 = 0.15;
 
 #[test]
 fn random_policies_spread_over_every_descriptor_axis() {
-    let spec = KIND.spec();
-    let mut bins: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); spec.grid.len()];
-    let mut cells = BTreeSet::new();
-    for salt in 0..POLICIES {
-        let evaluation = rollout(&spec, &lcg_params(spec.param_count(), 1000 + salt), 0);
-        assert_eq!(evaluation.status, Status::Ok);
-        let cell: Vec<usize> = spec
-            .grid
-            .iter()
-            .zip(&evaluation.descriptor)
-            .map(|(axis, v)| axis.bin(*v).expect("finite descriptor"))
-            .collect();
-        for (set, bin) in bins.iter_mut().zip(&cell) {
-            set.insert(*bin);
-        }
-        cells.insert(cell);
-    }
-    let counts: Vec<usize> = bins.iter().map(BTreeSet::len).collect();
+    let spread = common::spread(KIND, POLICIES, 1000);
+    assert_eq!(spread.ok, POLICIES as usize, "every random rollout ends Ok");
+    let counts = spread.counts();
     eprintln!(
         "{POLICIES} policies: {} cells, distinct bins per axis {counts:?}",
-        cells.len()
+        spread.cells.len()
     );
-    for (axis, count) in spec.grid.iter().zip(&counts) {
+    for (axis, count) in KIND.spec().grid.iter().zip(&counts) {
         assert!(*count >= MIN_BINS, "axis {} fills {count} bins", axis.name);
     }
-    assert!(cells.len() >= 50, "{} cells", cells.len());
+    assert!(spread.cells.len() >= 50, "{} cells", spread.cells.len());
 }
 
 const POLICIES: u64 = 400;
@@ -182,23 +155,10 @@ const MIN_BINS: usize = 3;
 
 #[test]
 fn non_finite_or_misshapen_parameters_are_invalid_input() {
-    let spec = KIND.spec();
-    let mut params = lcg_params(spec.param_count(), 5);
-    params[100] = f32::NAN;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    params[100] = f32::NEG_INFINITY;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    assert_eq!(rollout(&spec, &params[1..], 0).status, Status::InvalidInput);
+    common::assert_bad_params_are_invalid_input(EnvKind::BipedalWalker);
 }
 
 #[test]
 fn huge_parameters_never_panic() {
-    let spec = KIND.spec();
-    for pattern in 0..3u32 {
-        let params: Vec<f32> = (0..spec.param_count() as u32)
-            .map(|i| if (i + pattern) % 3 == 0 { 3e38 } else { -3e38 })
-            .collect();
-        let evaluation = rollout(&spec, &params, 0);
-        assert!(matches!(evaluation.status, Status::Ok | Status::Diverged));
-    }
+    common::assert_huge_params_never_panic(EnvKind::BipedalWalker);
 }

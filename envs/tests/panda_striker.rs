@@ -1,6 +1,9 @@
 //! Panda-Striker: pinned sizes, kinematics against the simulated multibody, joint
 //! tracking and limits, a hit into a wall, a golden descriptor and descriptor diversity.
 
+mod common;
+
+use common::lcg_params;
 use poms_envs::panda::PandaStriker;
 use poms_envs::panda::kinematics::{self, JOINTS, Q_MAX, Q_MIN, START_EE, START_Q};
 use poms_envs::panda::striker::STEP_SECONDS;
@@ -12,32 +15,11 @@ fn spec() -> poms_envs::EnvSpec {
 
 /// A policy whose action is the constant `bias` (all weights zero).
 fn constant_action(bias: [f32; JOINTS]) -> Vec<f32> {
-    let mut params = vec![0.0; spec().param_count()];
-    let n = params.len();
-    params[n - JOINTS..].copy_from_slice(&bias);
-    params
-}
-
-/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams).
-fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
-    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
+    common::constant_action(EnvKind::PandaStriker, &bias)
 }
 
 fn cell_of(descriptor: &[f32]) -> Vec<usize> {
-    spec()
-        .grid
-        .iter()
-        .zip(descriptor)
-        .map(|(axis, v)| axis.bin(*v).expect("finite descriptor"))
-        .collect()
+    common::cell_of(EnvKind::PandaStriker, descriptor)
 }
 
 fn to_f64(q: [f32; JOINTS]) -> [f64; JOINTS] {
@@ -323,38 +305,12 @@ fn the_arm_holds_still_after_the_acting_phase() {
 
 #[test]
 fn non_finite_or_misshapen_parameters_are_invalid_input() {
-    let spec = spec();
-    let mut params = lcg_params(spec.param_count(), 1);
-    params[11] = f32::NAN;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    params[11] = f32::NEG_INFINITY;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    assert_eq!(rollout(&spec, &params[1..], 0).status, Status::InvalidInput);
+    common::assert_bad_params_are_invalid_input(EnvKind::PandaStriker);
 }
 
 #[test]
 fn huge_parameters_never_panic() {
-    let spec = spec();
-    for pattern in 0..3 {
-        let params: Vec<f32> = (0..spec.param_count())
-            .map(|i| match pattern {
-                0 => 3e38,
-                1 => -3e38,
-                _ => {
-                    if i % 2 == 0 {
-                        3e38
-                    } else {
-                        -3e38
-                    }
-                }
-            })
-            .collect();
-        let evaluation = rollout(&spec, &params, 0);
-        assert!(
-            matches!(evaluation.status, Status::Ok | Status::Diverged),
-            "{evaluation:?}"
-        );
-    }
+    common::assert_huge_params_never_panic(EnvKind::PandaStriker);
 }
 
 /// Golden test: fixed pseudo-random parameters must keep landing on the same descriptor.
@@ -382,29 +338,15 @@ const GOLDEN: (u32, [u32; 3]) = (705, [0x41700000, 0x3EE49F4F, 0x3F732D4C]);
 
 #[test]
 fn random_policies_spread_over_every_descriptor_axis() {
-    let spec = spec();
-    let mut bins: Vec<std::collections::BTreeSet<usize>> = vec![Default::default(); 3];
-    let mut cells = std::collections::BTreeSet::new();
-    let mut ok = 0;
-    for salt in 0..300 {
-        let evaluation = rollout(&spec, &lcg_params(spec.param_count(), 1000 + salt), 0);
-        if evaluation.status != Status::Ok {
-            continue;
-        }
-        ok += 1;
-        let cell = cell_of(&evaluation.descriptor);
-        for (axis, bin) in cell.iter().enumerate() {
-            bins[axis].insert(*bin);
-        }
-        cells.insert(cell);
-    }
-    let counts: Vec<usize> = bins.iter().map(|b| b.len()).collect();
+    let spread = common::spread(EnvKind::PandaStriker, 300, 1000);
+    let counts = spread.counts();
     println!(
-        "ok {ok}/300, distinct cells {}, distinct bins per axis {counts:?}, classes {:?}",
-        cells.len(),
-        bins[0]
+        "ok {}/300, distinct cells {}, distinct bins per axis {counts:?}, classes {:?}",
+        spread.ok,
+        spread.cells.len(),
+        spread.bins[0]
     );
-    assert!(ok >= 290, "{ok} of 300 rollouts ok");
+    assert!(spread.ok >= 290, "{} of 300 rollouts ok", spread.ok);
     for (axis, count) in counts.iter().enumerate() {
         assert!(*count > 1, "axis {axis}: {count} bins");
     }

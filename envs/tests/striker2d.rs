@@ -1,23 +1,17 @@
 //! 2D-Striker: pinned sizes, a golden descriptor, and physics a fake could not pass.
 
+mod common;
+
+use common::{cell_of as cell_on, lcg_params};
 use poms_envs::{EnvKind, Status, rollout};
 
 /// A policy whose action is the constant `bias` (all weights zero).
 fn constant_action(bias: [f32; 3]) -> Vec<f32> {
-    let spec = EnvKind::Striker2d.spec();
-    let mut params = vec![0.0; spec.param_count()];
-    let n = params.len();
-    params[n - 3..].copy_from_slice(&bias);
-    params
+    common::constant_action(EnvKind::Striker2d, &bias)
 }
 
 fn cell_of(descriptor: &[f32]) -> Vec<usize> {
-    let spec = EnvKind::Striker2d.spec();
-    spec.grid
-        .iter()
-        .zip(descriptor)
-        .map(|(axis, v)| axis.bin(*v).expect("finite descriptor"))
-        .collect()
+    cell_on(EnvKind::Striker2d, descriptor)
 }
 
 #[test]
@@ -68,23 +62,12 @@ fn striker_driven_sideways_misses_the_puck() {
 
 #[test]
 fn non_finite_or_misshapen_parameters_are_invalid_input() {
-    let spec = EnvKind::Striker2d.spec();
-    let mut params = constant_action([0.0, 1.0, 0.0]);
-    params[7] = f32::NAN;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    params[7] = f32::INFINITY;
-    assert_eq!(rollout(&spec, &params, 0).status, Status::InvalidInput);
-    assert_eq!(rollout(&spec, &params[1..], 0).status, Status::InvalidInput);
+    common::assert_bad_params_are_invalid_input(EnvKind::Striker2d);
 }
 
 #[test]
 fn huge_parameters_never_panic() {
-    let spec = EnvKind::Striker2d.spec();
-    let params: Vec<f32> = (0..spec.param_count())
-        .map(|i| if i % 2 == 0 { 3e38 } else { -3e38 })
-        .collect();
-    let evaluation = rollout(&spec, &params, 0);
-    assert!(matches!(evaluation.status, Status::Ok | Status::Diverged));
+    common::assert_huge_params_never_panic(EnvKind::Striker2d);
 }
 
 /// Golden test: fixed pseudo-random parameters must keep landing on the same descriptor.
@@ -106,18 +89,9 @@ fn golden_descriptor() {
     );
 }
 
-/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams).
+/// Salt 9 is the first of the shared LCG stream whose policy strikes the puck.
 fn golden_params(n: usize) -> Vec<f32> {
-    // Salt 9 is the first of this stream whose policy strikes the puck.
-    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ 9;
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
+    lcg_params(n, 9)
 }
 
 /// Steps and descriptor bits: class 10 (walls 1 then 3: right, then top), x ≈ 0.605, y ≈ 1.386.
