@@ -3,6 +3,7 @@
 mod client;
 mod health;
 mod progress;
+mod render;
 mod replay;
 mod report;
 mod run;
@@ -54,6 +55,8 @@ enum Command {
     /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
+    /// Draw one rollout (an archived elite or a parameter file) as a PNG of body paths.
+    Render(render::RenderArgs),
     /// Probe a master's gRPC health (exit 0 when SERVING), for container healthchecks.
     Health(health::HealthArgs),
 }
@@ -74,6 +77,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sweep(args) => sweep::sweep(args),
         Command::Report(args) => report::report(args),
         Command::Replay(args) => replay::replay(args),
+        Command::Render(args) => render::render(args),
         Command::Health(args) => health::health(args),
     };
     match result {

@@ -25,6 +25,7 @@ pub mod mann_whitney;
 pub mod plots;
 pub mod runs;
 pub mod stats;
+pub mod trajectory;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
