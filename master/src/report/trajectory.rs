@@ -88,7 +88,7 @@ pub fn trajectory_figure(
                 .draw_series([Circle::new(start, 5, colour.filled())])
                 .map_err(|e| ReportError::Plot(e.to_string()))?;
         }
-        if let Some(end) = ends.last() {
+        if let Some(end) = ends.next_back() {
             chart
                 .draw_series([Cross::new(end, 7, colour.stroke_width(3))])
                 .map_err(|e| ReportError::Plot(e.to_string()))?;
