@@ -181,16 +181,26 @@ pub fn watch(args: ExperimentArgs) -> anyhow::Result<()> {
 }
 
 pub fn status(args: ExperimentArgs) -> anyhow::Result<()> {
+    print_one(args, false)
+}
+
+pub fn cancel(args: ExperimentArgs) -> anyhow::Result<()> {
+    print_one(args, true)
+}
+
+/// `status` and `cancel`: one call naming an experiment, its progress printed.
+fn print_one(args: ExperimentArgs, cancel: bool) -> anyhow::Result<()> {
     runtime()?.block_on(async {
         let mut client = args.connection.client().await?;
-        let progress = client
-            .status(v1::ExperimentRef {
-                experiment_id: args.experiment_id,
-            })
-            .await
-            .map_err(status_error)?
-            .into_inner();
-        print_progress(&progress);
+        let reference = v1::ExperimentRef {
+            experiment_id: args.experiment_id,
+        };
+        let response = if cancel {
+            client.cancel(reference).await
+        } else {
+            client.status(reference).await
+        };
+        print_progress(&response.map_err(status_error)?.into_inner());
         Ok(())
     })
 }
@@ -207,21 +217,6 @@ pub fn list(args: ListArgs) -> anyhow::Result<()> {
             println!("no experiments");
         }
         list.experiments.iter().for_each(print_progress);
-        Ok(())
-    })
-}
-
-pub fn cancel(args: ExperimentArgs) -> anyhow::Result<()> {
-    runtime()?.block_on(async {
-        let mut client = args.connection.client().await?;
-        let progress = client
-            .cancel(v1::ExperimentRef {
-                experiment_id: args.experiment_id,
-            })
-            .await
-            .map_err(status_error)?
-            .into_inner();
-        print_progress(&progress);
         Ok(())
     })
 }
