@@ -9,6 +9,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "poms/v1/worker.proto",
         "poms/v1/experiments.proto",
         "poms/v1/log.proto",
+        "poms/v1/checkpoint.proto",
     ];
     for proto in protos {
         println!("cargo:rerun-if-changed={proto}");

@@ -8,8 +8,10 @@
 //! the spec, whichever evaluator ran the rollouts and in whatever order they finished.
 
 use poms_envs::{EnvSpec, Evaluation};
+use poms_proto::v1;
 
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::{self, CheckpointError, codec};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::evaluator::{Evaluator, EvaluatorError};
 use crate::operators::{self, Candidate, Operator, Origin, RefitReport};
@@ -63,6 +65,12 @@ pub trait Observer {
         _record: &IterationRecord,
         _evaluations: &[Evaluation],
     ) -> Result<(), ObserverError> {
+        Ok(())
+    }
+
+    /// Called after a checkpoint was written at the loop boundary that `record` reached
+    /// (by [`crate::results`]); ignored unless overridden.
+    fn checkpointed(&mut self, _record: &IterationRecord) -> Result<(), ObserverError> {
         Ok(())
     }
 
@@ -153,6 +161,11 @@ impl Experiment {
         &self.archive
     }
 
+    /// The current loop (0 = initial population).
+    pub fn loop_index(&self) -> u64 {
+        self.loop_index
+    }
+
     /// Evaluations done.
     pub fn evaluations(&self) -> u64 {
         self.evaluations
@@ -161,6 +174,58 @@ impl Experiment {
     /// Whether the budget is spent.
     pub fn is_done(&self) -> bool {
         self.evaluations >= self.spec.evals
+    }
+
+    /// Whether a loop (or the initial population) has just ended and another follows: the
+    /// points where [`Experiment::checkpoint`] is taken.
+    pub fn at_loop_boundary(&self) -> bool {
+        !self.is_done()
+            && self.evaluations >= self.spec.initial_population
+            && (self.loop_index == 0 || self.iterations_in_loop == self.spec.iterations_per_loop)
+    }
+
+    /// The whole search state, for [`Experiment::restore`]; `spec_toml` is the spec as
+    /// written to `spec.toml` and `log` where the log stood.
+    pub fn checkpoint(&self, spec_toml: &str, log: v1::LogPosition) -> v1::Checkpoint {
+        v1::Checkpoint {
+            format_version: checkpoint::FORMAT_VERSION,
+            spec_toml: spec_toml.to_owned(),
+            evaluations: self.evaluations,
+            loop_index: self.loop_index,
+            iteration: self.iteration,
+            iterations_in_loop: self.iterations_in_loop,
+            operator_rng: Some(codec::rng_to_wire(&self.operator_rng)),
+            archive_rng: Some(codec::rng_to_wire(&self.archive_rng)),
+            manifold_rng: Some(codec::rng_to_wire(&self.manifold_rng)),
+            elites: codec::elites_to_wire(&self.archive),
+            operator: Some(self.operator.save_state()),
+            log: Some(log),
+        }
+    }
+
+    /// The experiment of `spec` exactly as it stood when `saved` was taken.
+    pub fn restore(spec: ExperimentSpec, saved: &v1::Checkpoint) -> Result<Self, CheckpointError> {
+        let mut experiment =
+            Self::new(spec).map_err(|e| CheckpointError::Invalid(e.to_string()))?;
+        if saved.evaluations > experiment.spec.evals {
+            return Err(CheckpointError::Invalid(format!(
+                "it is at {} evaluations, past the budget of {}",
+                saved.evaluations, experiment.spec.evals
+            )));
+        }
+        experiment.evaluations = saved.evaluations;
+        experiment.loop_index = saved.loop_index;
+        experiment.iteration = saved.iteration;
+        experiment.iterations_in_loop = saved.iterations_in_loop;
+        experiment.operator_rng = codec::rng_from_wire(saved.operator_rng.as_ref(), "operator")?;
+        experiment.archive_rng = codec::rng_from_wire(saved.archive_rng.as_ref(), "archive")?;
+        experiment.manifold_rng = codec::rng_from_wire(saved.manifold_rng.as_ref(), "manifold")?;
+        let params = experiment.env.param_count();
+        codec::elites_from_wire(&mut experiment.archive, &saved.elites, params)?;
+        experiment
+            .operator
+            .restore_state(&saved.operator.clone().unwrap_or_default())?;
+        Ok(experiment)
     }
 
     /// Runs one iteration; `None` once the budget is spent.
@@ -289,6 +354,87 @@ mod tests {
             self.0.push(record.clone());
             Ok(())
         }
+    }
+
+    fn small(algo: Algo) -> ExperimentSpec {
+        let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, algo, 700, 5);
+        spec.initial_population = 100;
+        spec.batch_size = 50;
+        spec.iterations_per_loop = 3;
+        spec.manifold.hidden_size = 16;
+        spec.manifold.latent_size = Some(4);
+        spec.manifold.max_epochs = 5;
+        spec.manifold.stop_window = 3;
+        spec
+    }
+
+    fn elites(experiment: &Experiment) -> Vec<(usize, Vec<f32>, Vec<f32>)> {
+        let archive = experiment.archive();
+        archive
+            .filled_cells()
+            .iter()
+            .filter_map(|c| {
+                archive
+                    .get(*c)
+                    .map(|e| (*c, e.params.clone(), e.descriptor.clone()))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn restoring_any_loop_boundary_checkpoint_continues_identically() {
+        for algo in Algo::ALL {
+            let mut pool = LocalPool::new(2);
+            let mut reference = Experiment::new(small(*algo)).expect("valid");
+            let mut checkpoints = Vec::new();
+            let mut records = Vec::new();
+            while let Some(step) = reference.step(&mut pool).expect("runs") {
+                records.push(step.record);
+                if reference.at_loop_boundary() {
+                    let saved = reference.checkpoint("", v1::LogPosition::default());
+                    // Through the wire format, as on disk.
+                    let bytes = prost::Message::encode_to_vec(&saved);
+                    let decoded: v1::Checkpoint =
+                        prost::Message::decode(bytes.as_slice()).expect("decodes");
+                    checkpoints.push((records.len(), decoded));
+                }
+            }
+            assert!(
+                checkpoints.len() >= 3,
+                "{algo}: {} checkpoints",
+                checkpoints.len()
+            );
+            for (done, saved) in &checkpoints {
+                let mut resumed = Experiment::restore(small(*algo), saved).expect("restores");
+                let mut tail = Vec::new();
+                while let Some(step) = resumed.step(&mut pool).expect("runs") {
+                    tail.push(step.record);
+                }
+                assert!(
+                    tail.as_slice() == &records[*done..],
+                    "{algo}: the records after checkpoint {done} differ"
+                );
+                assert!(
+                    elites(&resumed) == elites(&reference),
+                    "{algo}: the final archive after resuming at {done} differs"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_of_another_algorithm_or_grid_is_refused() {
+        let mut pool = LocalPool::new(1);
+        let mut poms = Experiment::new(small(Algo::Poms)).expect("valid");
+        while !poms.at_loop_boundary() || poms.loop_index < 1 {
+            poms.step(&mut pool).expect("runs");
+        }
+        let saved = poms.checkpoint("", v1::LogPosition::default());
+        assert!(Experiment::restore(small(Algo::PomsPca), &saved).is_err());
+        assert!(Experiment::restore(small(Algo::Dde), &saved).is_err());
+        let mut other_grid = small(Algo::Poms);
+        other_grid.env = EnvKind::BipedalKicker;
+        assert!(Experiment::restore(other_grid, &saved).is_err());
     }
 
     #[test]

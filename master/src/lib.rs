@@ -14,8 +14,11 @@
 //! - [`output`]: `coverage.csv` and the archive export.
 //! - [`report`]: figures and tables from many run folders (`poms-master report`).
 //! - [`log`]: the MCAP experiment log (`log.mcap`) and `replay`.
+//! - [`checkpoint`]: the search state at loop boundaries, for `run --resume` and a
+//!   restarted `serve`.
 
 pub mod archive;
+pub mod checkpoint;
 pub mod config;
 pub mod driver;
 pub mod evaluator;

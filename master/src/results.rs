@@ -4,8 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use poms_envs::Evaluation;
+use poms_proto::v1;
 
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::{self, CheckpointError};
+use crate::config::ExperimentSpec;
 use crate::driver::{DriverError, Experiment, IterationRecord, Observer, ObserverError};
 use crate::evaluator::Evaluator;
 use crate::log::{LOG_FILE, LogError, LogOptions, LogWriter};
@@ -16,7 +19,10 @@ use crate::output::{ArchiveFiles, CoverageCsv, write_archive};
 #[derive(Debug, thiserror::Error)]
 pub enum ResultsError {
     /// The folder already holds a run and overwriting was not asked for.
-    #[error("{0} already holds a run; pass --overwrite to replace it or choose another --out")]
+    #[error(
+        "{0} already holds a run; pass --overwrite to replace it, --resume to continue an \
+         interrupted one, or choose another --out"
+    )]
     Occupied(PathBuf),
     /// Writing a file failed.
     #[error("writing {path}: {source}")]
@@ -32,6 +38,20 @@ pub enum ResultsError {
     /// Writing the MCAP log failed.
     #[error("the experiment log: {0}")]
     Log(#[from] LogError),
+    /// Writing, reading or restoring the checkpoint failed.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// Resuming was asked of a run that already finished.
+    #[error("{0} holds a finished run (its archive export is written); there is nothing to resume")]
+    Finished(PathBuf),
+    /// `spec.toml` does not parse or no longer matches the checkpoint.
+    #[error("{path}: {problem}")]
+    Spec {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ResultsError + '_ {
@@ -49,7 +69,10 @@ pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<(), ResultsError> {
     if has_results && !overwrite {
         return Err(ResultsError::Occupied(dir.to_owned()));
     }
-    std::fs::create_dir_all(dir).map_err(io(dir))
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    // A stale checkpoint must never be resumed into the new run's files.
+    checkpoint::remove(dir)?;
+    Ok(())
 }
 
 /// Forwards each iteration to every observer in turn.
@@ -86,6 +109,13 @@ impl Observer for Fanout<'_> {
         }
         Ok(())
     }
+
+    fn checkpointed(&mut self, record: &IterationRecord) -> Result<(), ObserverError> {
+        for observer in &mut self.0 {
+            observer.checkpointed(record)?;
+        }
+        Ok(())
+    }
 }
 
 /// Runs `experiment` to the end of its budget with `evaluator`, writing `spec.toml`,
@@ -109,25 +139,144 @@ pub fn run_into_with(
     observer: &mut dyn Observer,
     log_options: LogOptions,
 ) -> Result<(), ResultsError> {
-    let spec_path = dir.join("spec.toml");
-    let spec_text = toml::to_string(experiment.spec()).map_err(|e| ResultsError::Io {
+    let spec_path = dir.join(SPEC_FILE);
+    let spec_text = toml::to_string(experiment.spec()).map_err(|e| ResultsError::Spec {
         path: spec_path.clone(),
-        source: std::io::Error::other(e),
+        problem: e.to_string(),
     })?;
     std::fs::write(&spec_path, &spec_text).map_err(io(&spec_path))?;
-    let coverage_path = dir.join("coverage.csv");
-    let mut coverage = CoverageCsv::create(&coverage_path).map_err(io(&coverage_path))?;
-    let log_path = dir.join(LOG_FILE);
-    let mut log = LogWriter::create(&log_path, experiment.spec(), &spec_text, log_options)?;
-    let outcome = experiment.run(
+    let coverage_path = dir.join(COVERAGE_FILE);
+    let coverage = CoverageCsv::create(&coverage_path).map_err(io(&coverage_path))?;
+    let log = LogWriter::create(
+        &dir.join(LOG_FILE),
+        experiment.spec(),
+        &spec_text,
+        log_options,
+    )?;
+    drive(
+        experiment, evaluator, dir, &spec_text, coverage, log, observer,
+    )
+}
+
+/// An interrupted run, read back from its results folder, ready to go on.
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The experiment as it stood at its last checkpoint.
+    pub experiment: Experiment,
+    checkpoint: v1::Checkpoint,
+}
+
+impl Interrupted {
+    /// Reads `dir/spec.toml` and `dir/checkpoint.pb` and restores the experiment.
+    pub fn load(dir: &Path) -> Result<Self, ResultsError> {
+        if ArchiveFiles::in_dir(dir).csv.exists() {
+            return Err(ResultsError::Finished(dir.to_owned()));
+        }
+        let spec_path = dir.join(SPEC_FILE);
+        let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+        let spec: ExperimentSpec = toml::from_str(&spec_text).map_err(|e| ResultsError::Spec {
+            path: spec_path.clone(),
+            problem: e.to_string(),
+        })?;
+        let checkpoint = checkpoint::read(dir)?;
+        if checkpoint.spec_toml != spec_text {
+            return Err(ResultsError::Spec {
+                path: spec_path,
+                problem: "it was changed after the checkpoint was written; put the original \
+                          back or start a new run"
+                    .into(),
+            });
+        }
+        let experiment = Experiment::restore(spec, &checkpoint)?;
+        Ok(Self {
+            experiment,
+            checkpoint,
+        })
+    }
+
+    /// The folder's spec.
+    pub fn spec(&self) -> &ExperimentSpec {
+        self.experiment.spec()
+    }
+}
+
+/// Carries on the interrupted run of `dir` to the end of its budget: `coverage.csv` and
+/// `log.mcap` are cut back to the checkpoint and continued, then the archive is exported as
+/// by [`run_into`]. The finished folder is the same as an uninterrupted run's.
+pub fn resume_into(
+    interrupted: &mut Interrupted,
+    evaluator: &mut dyn Evaluator,
+    dir: &Path,
+    observer: &mut dyn Observer,
+) -> Result<(), ResultsError> {
+    let position = interrupted.checkpoint.log.unwrap_or_default();
+    let coverage_path = dir.join(COVERAGE_FILE);
+    let coverage =
+        CoverageCsv::resume(&coverage_path, position.coverage_rows).map_err(io(&coverage_path))?;
+    let log = LogWriter::resume(
+        &dir.join(LOG_FILE),
+        interrupted.experiment.spec(),
+        &position,
+    )?;
+    let spec_text = interrupted.checkpoint.spec_toml.clone();
+    drive(
+        &mut interrupted.experiment,
         evaluator,
-        &mut Fanout(vec![&mut coverage, &mut log, observer]),
-    );
+        dir,
+        &spec_text,
+        coverage,
+        log,
+        observer,
+    )
+}
+
+const SPEC_FILE: &str = "spec.toml";
+const COVERAGE_FILE: &str = "coverage.csv";
+
+/// The loop shared by fresh and resumed runs: every iteration to the observers, a
+/// checkpoint at every loop boundary, the archive export at the end.
+fn drive(
+    experiment: &mut Experiment,
+    evaluator: &mut dyn Evaluator,
+    dir: &Path,
+    spec_text: &str,
+    mut coverage: CoverageCsv,
+    mut log: LogWriter,
+    observer: &mut dyn Observer,
+) -> Result<(), ResultsError> {
+    let mut go = || -> Result<(), ResultsError> {
+        while let Some(step) = experiment.step(evaluator)? {
+            let mut all = Fanout(vec![&mut coverage, &mut log, &mut *observer]);
+            all.evaluated(&step.record, &step.evaluations)
+                .map_err(DriverError::Observer)?;
+            all.iteration(
+                &step.record,
+                &step.candidates,
+                &step.outcomes,
+                experiment.archive(),
+            )
+            .map_err(DriverError::Observer)?;
+            if experiment.at_loop_boundary() {
+                // Everything the checkpoint points to is on disk before it is.
+                let coverage_path = dir.join(COVERAGE_FILE);
+                coverage.sync().map_err(io(&coverage_path))?;
+                let mut position = log.sync()?;
+                position.coverage_rows = step.record.iteration + 1;
+                checkpoint::write(dir, &experiment.checkpoint(spec_text, position))?;
+                observer
+                    .checkpointed(&step.record)
+                    .map_err(DriverError::Observer)?;
+            }
+        }
+        Ok(())
+    };
+    let outcome = go();
     // Finish the log even when the run stopped early, so it is a complete MCAP file.
     let finished = log.finish();
     outcome?;
     finished?;
     let files = ArchiveFiles::in_dir(dir);
     write_archive(experiment.archive(), &files).map_err(io(&files.csv))?;
+    checkpoint::remove(dir)?;
     Ok(())
 }

@@ -234,6 +234,27 @@ impl Drop for Process {
     }
 }
 
+/// Waits (at most [`WAIT`]) until the text file at `path` has at least `lines` lines:
+/// readiness for runs that report progress in a file rather than on stdout.
+pub fn wait_for_file_lines(path: &Path, lines: usize) {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        let now = std::fs::read_to_string(path)
+            .map(|text| text.lines().count())
+            .unwrap_or(0);
+        if now >= lines {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{} had {now} lines, not {lines}, within {WAIT:?}",
+            path.display()
+        );
+        // Bounded poll of a file the process appends to; not a fixed wait.
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// A `poms-master serve` on 127.0.0.1 with a free port.
 #[derive(Debug)]
 pub struct Server {

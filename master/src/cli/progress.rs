@@ -1,4 +1,4 @@
-//! Progress for people: a bar on a terminal, a log line per loop otherwise.
+//! Progress for people: a bar on a terminal, and a stdout line per loop (its checkpoint).
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use poms_master::archive::{GridArchive, Insertion};
@@ -9,12 +9,16 @@ use poms_master::operators::Candidate;
 #[derive(Debug)]
 pub struct Progress {
     bar: ProgressBar,
-    last_loop: u64,
 }
 
 impl Progress {
     /// A bar for a run of `total` evaluations, drawn on stderr when it is a terminal.
     pub fn new(total: u64) -> Self {
+        Self::starting_at(total, 0)
+    }
+
+    /// [`Progress::new`] for a run resumed with `done` evaluations already behind it.
+    pub fn starting_at(total: u64, done: u64) -> Self {
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
         let style = ProgressStyle::with_template(
             "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} evals · {msg} · {per_sec} · ETA {eta}",
@@ -22,7 +26,8 @@ impl Progress {
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> ");
         bar.set_style(style);
-        Self { bar, last_loop: 0 }
+        bar.set_position(done);
+        Self { bar }
     }
 
     /// Clears the bar.
@@ -32,12 +37,26 @@ impl Progress {
 }
 
 impl Observer for Progress {
+    fn checkpointed(&mut self, record: &IterationRecord) -> Result<(), ObserverError> {
+        // One stdout line per loop: where a `run --resume` would pick up (and a readiness
+        // line for tests that interrupt runs).
+        self.bar.suspend(|| {
+            println!(
+                "checkpoint: loop {} done at {} evaluations, coverage {:.2}%",
+                record.loop_index,
+                record.evaluations,
+                100.0 * record.coverage
+            );
+        });
+        Ok(())
+    }
+
     fn iteration(
         &mut self,
         record: &IterationRecord,
         _: &[Candidate],
         _: &[Insertion],
-        archive: &GridArchive,
+        _: &GridArchive,
     ) -> Result<(), ObserverError> {
         self.bar.set_position(record.evaluations);
         self.bar.set_message(format!(
@@ -46,16 +65,6 @@ impl Observer for Progress {
             record.filled,
             record.loop_index
         ));
-        if record.loop_index != self.last_loop && self.bar.is_hidden() {
-            tracing::info!(
-                evaluations = record.evaluations,
-                coverage = record.coverage,
-                filled = archive.filled_count(),
-                "loop {} done",
-                self.last_loop
-            );
-        }
-        self.last_loop = record.loop_index;
         Ok(())
     }
 }

@@ -30,9 +30,24 @@ pub struct RunArgs {
     /// Log the parameters of every evaluation in log.mcap, not only of inserted policies.
     #[arg(long)]
     log_all_params: bool,
+    /// Continue the interrupted run in this results folder from its last checkpoint (its
+    /// spec, log options and files are the folder's own; no spec flags).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "overwrite", "log_all_params"])]
+    resume: Option<PathBuf>,
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &args.resume {
+        if args.spec.any_given() {
+            anyhow::bail!(
+                "--resume takes the spec from {}/spec.toml; drop the spec flags",
+                dir.display()
+            );
+        }
+        let done = resume(dir, args.threads)?;
+        report(&done, dir);
+        return Ok(());
+    }
     let spec = args.spec.spec()?;
     spec.validate()?;
     let out = args.out.clone().unwrap_or_else(|| {
@@ -43,25 +58,31 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         all_params: args.log_all_params,
     };
     let done = execute(spec, &out, args.threads, log)?;
+    report(&done, &out);
+    Ok(())
+}
+
+fn report(done: &Finished, out: &Path) {
     println!(
         "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
         done.evaluations,
         done.seconds,
-        done.evaluations as f64 / done.seconds.max(1e-9),
+        done.ran as f64 / done.seconds.max(1e-9),
         done.threads,
         100.0 * done.coverage,
         done.filled,
         done.cells,
         out.display()
     );
-    Ok(())
 }
 
 /// What [`execute`] did.
 #[derive(Debug, Clone)]
 pub struct Finished {
-    /// Evaluations done.
+    /// Evaluations done (in all, for a resumed run).
     pub evaluations: u64,
+    /// Evaluations this process ran (fewer than `evaluations` for a resumed run).
+    pub ran: u64,
     /// Wall-clock seconds of the search and the export.
     pub seconds: f64,
     /// Evaluator threads.
@@ -95,13 +116,47 @@ pub fn execute(
     let outcome = results::run_into_with(&mut experiment, &mut pool, out, &mut progress, log);
     progress.finish();
     outcome?;
+    Ok(finished(&experiment, 0, started, pool.threads()))
+}
+
+/// Continues the interrupted run in `dir` from its checkpoint on the in-process pool.
+pub fn resume(dir: &Path, threads: usize) -> anyhow::Result<Finished> {
+    let mut interrupted = results::Interrupted::load(dir)?;
+    let spec = interrupted.spec().clone();
+    let done = interrupted.experiment.evaluations();
+    let mut pool = LocalPool::new(threads);
+    tracing::info!(
+        env = %spec.env, algo = %spec.algo, evals = spec.evals, seed = spec.seed,
+        from = done, threads = pool.threads(), out = %dir.display(), "resuming experiment"
+    );
+    println!(
+        "resuming {} at {done} of {} evaluations (loop {})",
+        dir.display(),
+        spec.evals,
+        interrupted.experiment.loop_index()
+    );
+    let mut progress = Progress::starting_at(spec.evals, done);
+    let started = Instant::now();
+    let outcome = results::resume_into(&mut interrupted, &mut pool, dir, &mut progress);
+    progress.finish();
+    outcome?;
+    Ok(finished(
+        &interrupted.experiment,
+        done,
+        started,
+        pool.threads(),
+    ))
+}
+
+fn finished(experiment: &Experiment, before: u64, started: Instant, threads: usize) -> Finished {
     let archive = experiment.archive();
-    Ok(Finished {
+    Finished {
         evaluations: experiment.evaluations(),
+        ran: experiment.evaluations() - before,
         seconds: started.elapsed().as_secs_f64(),
-        threads: pool.threads(),
+        threads,
         coverage: archive.coverage(),
         filled: archive.filled_count(),
         cells: archive.cell_count(),
-    })
+    }
 }

@@ -43,6 +43,10 @@ pub struct ServeArgs {
     /// Most policies sent to a worker in one message.
     #[arg(long, default_value_t = 256)]
     max_chunk: usize,
+    /// Do not resume the interrupted experiments found under --results at start-up
+    /// (folders with a checkpoint.pb and no archive export).
+    #[arg(long)]
+    no_resume: bool,
 }
 
 pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
@@ -67,6 +71,7 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
         timeout: Duration::from_millis(args.heartbeat_timeout_ms),
     };
     config.max_message_bytes = args.max_message_mib << 20;
+    config.resume = !args.no_resume;
     config.limits = Limits {
         max_batch_size: args.max_batch_size,
         max_chunk: args.max_chunk,

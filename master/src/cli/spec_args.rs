@@ -68,6 +68,27 @@ pub struct SpecArgs {
 }
 
 impl SpecArgs {
+    /// Whether any flag describing the spec was given.
+    pub fn any_given(&self) -> bool {
+        self.preset.is_some()
+            || self.config.is_some()
+            || self.env.is_some()
+            || self.algo.is_some()
+            || self.evals.is_some()
+            || self.seed.is_some()
+            || self.task_seed.is_some()
+            || self.initial_population.is_some()
+            || self.iterations_per_loop.is_some()
+            || self.batch_size.is_some()
+            || self.sigma.is_some()
+            || self.sigma_theta.is_some()
+            || self.latent_covariance.is_some()
+            || self.latent_size.is_some()
+            || self.hidden_size.is_some()
+            || self.ae_learning_rate.is_some()
+            || self.ae_max_epochs.is_some()
+    }
+
     /// The spec: the preset or config file (else the paper's schedule), then every flag
     /// given explicitly on top. Validated later, by the one validator.
     pub fn spec(&self) -> anyhow::Result<ExperimentSpec> {

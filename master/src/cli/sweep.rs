@@ -5,7 +5,8 @@
 //! Resumable: a folder that already holds a finished run of the same spec (a
 //! `coverage.csv` whose last row reaches the budget and an archive export that reads back
 //! with as many elites as that row's `filled`) is skipped; a partial one (interrupted run)
-//! is re-run from scratch. A finished run of a *different* spec stops the sweep rather than
+//! is resumed from its last checkpoint when it has one of the same spec, and re-run from
+//! scratch otherwise. A finished run of a *different* spec stops the sweep rather than
 //! being overwritten.
 
 use std::path::{Path, PathBuf};
@@ -19,7 +20,7 @@ use poms_master::report::runs::{Completeness, completeness};
 
 use poms_master::log::LogOptions;
 
-use super::run::execute;
+use super::run::{execute, resume};
 
 /// Flags of `sweep`; the schedule flags mean what they mean for `run`.
 #[derive(Debug, Args)]
@@ -105,6 +106,8 @@ pub struct Tally {
     pub skipped: usize,
     /// Partial runs re-run from scratch.
     pub rerun: usize,
+    /// Partial runs resumed from their checkpoint.
+    pub resumed: usize,
 }
 
 impl SweepArgs {
@@ -121,11 +124,12 @@ impl SweepArgs {
 pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     let tally = run_sweep(&args)?;
     println!(
-        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} re-run from scratch)",
-        tally.ran + tally.skipped + tally.rerun,
+        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch)",
+        tally.ran + tally.skipped + tally.rerun + tally.resumed,
         args.out.display(),
         tally.ran,
         tally.skipped,
+        tally.resumed,
         tally.rerun
     );
     Ok(())
@@ -157,6 +161,20 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
                 continue;
             }
             Completeness::Partial(reason) => {
+                if has_checkpoint_of(&dir, &spec) {
+                    println!("{label}: partial run ({reason}), resuming from its checkpoint");
+                    let done = resume(&dir, args.threads)
+                        .with_context(|| format!("resuming {}", dir.display()))?;
+                    println!(
+                        "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
+                        done.evaluations,
+                        done.ran,
+                        done.seconds,
+                        100.0 * done.coverage
+                    );
+                    tally.resumed += 1;
+                    continue;
+                }
                 println!("{label}: partial run ({reason}), re-running from scratch");
                 clear_run(&dir)?;
                 tally.rerun += 1;
@@ -195,6 +213,15 @@ fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
     }
 }
 
+/// Whether `dir` holds a checkpoint of an interrupted run of `spec`.
+fn has_checkpoint_of(dir: &Path, spec: &ExperimentSpec) -> bool {
+    poms_master::checkpoint::path_in(dir).exists()
+        && std::fs::read_to_string(dir.join("spec.toml"))
+            .ok()
+            .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
+            .is_some_and(|theirs| theirs == *spec)
+}
+
 /// Removes the files of a partial run so that nothing stale survives the re-run.
 fn clear_run(dir: &Path) -> anyhow::Result<()> {
     let files = ArchiveFiles::in_dir(dir);
@@ -203,6 +230,7 @@ fn clear_run(dir: &Path) -> anyhow::Result<()> {
         files.params,
         dir.join("coverage.csv"),
         dir.join("spec.toml"),
+        poms_master::checkpoint::path_in(dir),
     ] {
         if path.exists() {
             std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
@@ -267,7 +295,8 @@ mod tests {
             Tally {
                 ran: 4,
                 skipped: 0,
-                rerun: 0
+                rerun: 0,
+                resumed: 0
             }
         );
         for name in [
@@ -287,7 +316,8 @@ mod tests {
             Tally {
                 ran: 0,
                 skipped: 4,
-                rerun: 0
+                rerun: 0,
+                resumed: 0
             }
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
@@ -301,7 +331,8 @@ mod tests {
             Tally {
                 ran: 0,
                 skipped: 3,
-                rerun: 1
+                rerun: 1,
+                resumed: 0
             }
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
@@ -317,7 +348,8 @@ mod tests {
             Tally {
                 ran: 0,
                 skipped: 3,
-                rerun: 1
+                rerun: 1,
+                resumed: 0
             }
         );
     }

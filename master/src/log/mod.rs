@@ -53,6 +53,9 @@ pub enum LogError {
     /// The file does not start with the MCAP magic bytes.
     #[error("not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap,
+    /// The log cannot be continued from a checkpoint.
+    #[error("resuming the log: {0}")]
+    Resume(String),
     /// The file is MCAP but holds no readable experiment spec.
     #[error("not a PoMS experiment log: {0}")]
     NotPomsLog(String),

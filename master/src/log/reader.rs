@@ -115,9 +115,53 @@ const RECORD_LENGTH_LIMIT: usize = 256 << 20;
 /// messages is handed out) and says what stopped the reading in [`ReadEnd::damage`].
 /// Reading ends at the data end record; the summary section is not needed.
 pub fn stream_log<E: From<LogError>>(
-    mut source: impl Read,
+    source: impl Read,
     path: &Path,
     mut visit: impl FnMut(LogMessage) -> Result<(), E>,
+) -> Result<ReadEnd, E> {
+    let mut unknown_messages = 0;
+    let mut end = stream_raw::<E>(source, path, |raw| {
+        match decode(raw.topic, raw.data) {
+            Ok(Some(message)) => visit(message)?,
+            Ok(None) => unknown_messages += 1,
+            Err(error) => {
+                return Ok(Flow::Stop(format!(
+                    "message {} on {} does not decode: {error}",
+                    raw.header.sequence, raw.topic
+                )));
+            }
+        }
+        Ok(Flow::Continue)
+    })?;
+    end.unknown_messages = unknown_messages;
+    Ok(end)
+}
+
+/// One message as it is in the file, before decoding.
+#[derive(Debug)]
+pub(crate) struct RawMessage<'a> {
+    /// Its channel's topic.
+    pub topic: &'a str,
+    /// Channel id, sequence and times.
+    pub header: &'a mcap::records::MessageHeader,
+    /// The encoded message.
+    pub data: &'a [u8],
+}
+
+/// Whether [`stream_raw`] goes on after a message.
+#[derive(Debug)]
+pub(crate) enum Flow {
+    /// Read the next message.
+    Continue,
+    /// Stop here: the log is damaged at this message, for the reason given.
+    Stop(String),
+}
+
+/// [`stream_log`] without decoding: every message of every intact chunk, in file order.
+pub(crate) fn stream_raw<E: From<LogError>>(
+    mut source: impl Read,
+    path: &Path,
+    mut visit: impl FnMut(RawMessage<'_>) -> Result<Flow, E>,
 ) -> Result<ReadEnd, E> {
     let io = |source: std::io::Error| LogError::Io {
         path: path.to_owned(),
@@ -172,16 +216,14 @@ pub fn stream_log<E: From<LogError>>(
                     ));
                     break;
                 };
-                match decode(topic, &data) {
-                    Ok(Some(message)) => visit(message)?,
-                    Ok(None) => end.unknown_messages += 1,
-                    Err(error) => {
-                        end.damage = Some(format!(
-                            "message {} on {topic} does not decode: {error}",
-                            header.sequence
-                        ));
-                        break;
-                    }
+                let raw = RawMessage {
+                    topic,
+                    header: &header,
+                    data: &data,
+                };
+                if let Flow::Stop(why) = visit(raw)? {
+                    end.damage = Some(why);
+                    break;
                 }
             }
             Record::DataEnd(_) => {

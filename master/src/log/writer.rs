@@ -2,15 +2,16 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufReader, BufWriter};
 use std::path::Path;
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions, Writer};
 use poms_envs::{Evaluation, Status};
 use poms_proto::v1;
 
+use super::reader::{Flow, RawMessage, stream_raw};
 use super::{LogError, topics};
 use crate::archive::{GridArchive, Insertion};
 use crate::config::ExperimentSpec;
@@ -41,6 +42,8 @@ struct Channel {
 /// most the loop in progress.
 pub struct LogWriter {
     writer: Writer<BufWriter<File>>,
+    /// A second handle on the file, to `fsync` it at checkpoints.
+    file: File,
     spec: Channel,
     evaluations: Channel,
     policies: Channel,
@@ -77,10 +80,97 @@ impl LogWriter {
         spec_toml: &str,
         options: LogOptions,
     ) -> Result<Self, LogError> {
-        let file = File::create(path).map_err(|source| LogError::Io {
+        let mut log = Self::open(path, spec, options)?;
+        let env = spec.env.spec();
+        let record = v1::ExperimentSpecRecord {
+            spec_toml: spec_toml.to_owned(),
+            env: spec.env.name().to_owned(),
+            algo: spec.algo.name().to_owned(),
+            seed: spec.seed,
+            task_seed: spec.task_seed,
+            param_count: u32::try_from(env.param_count()).unwrap_or(u32::MAX),
+            cell_count: GridArchive::new(env.grid).cell_count() as u64,
+            all_params: options.all_params,
+            writer_version: env!("CARGO_PKG_VERSION").to_owned(),
+        };
+        let mut channel = log.spec;
+        log.write(&mut channel, now_ns(), &record)?;
+        log.spec = channel;
+        log.writer.flush()?;
+        Ok(log)
+    }
+
+    /// Continues the log at `path` of an interrupted run from a checkpoint: the messages
+    /// the checkpoint counted (`position`) are copied, with their original times and
+    /// sequence numbers, into a new file that then replaces the old one, and writing goes
+    /// on from there. Messages written after the checkpoint (the loop that was cut short)
+    /// are dropped: the resumed run writes them again.
+    pub fn resume(
+        path: &Path,
+        spec: &ExperimentSpec,
+        position: &v1::LogPosition,
+    ) -> Result<Self, LogError> {
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| LogError::Io { path, source }
+        };
+        let old = File::open(path).map_err(io(path))?;
+        let temporary = path.with_extension("mcap.resuming");
+        let options = LogOptions {
+            all_params: position.all_params,
+        };
+        let mut log = Self::open(&temporary, spec, options)?;
+        let wanted = [
+            (topics::SPEC, position.spec),
+            (topics::EVALUATIONS, position.evaluations),
+            (topics::POLICIES, position.policies),
+            (topics::ITERATIONS, position.iterations),
+            (topics::REFITS, position.refits),
+        ];
+        let mut copy = |raw: RawMessage<'_>| -> Result<Flow, LogError> {
+            let Some((_, keep)) = wanted.iter().find(|(topic, _)| *topic == raw.topic) else {
+                return Ok(Flow::Continue);
+            };
+            let mut channel = log.channel(raw.topic);
+            if raw.header.sequence < *keep && raw.header.sequence == channel.sequence {
+                let header = MessageHeader {
+                    channel_id: channel.id,
+                    ..*raw.header
+                };
+                log.writer.write_to_known_channel(&header, raw.data)?;
+                channel.sequence += 1;
+                log.set_channel(raw.topic, channel);
+            }
+            Ok(Flow::Continue)
+        };
+        let end = stream_raw(BufReader::with_capacity(1 << 20, old), path, &mut copy)?;
+        for (topic, keep) in wanted {
+            let copied = log.channel(topic).sequence;
+            if copied != keep {
+                return Err(LogError::Resume(format!(
+                    "{} holds {copied} messages on {topic} before the checkpoint, which counted \
+                     {keep}{}",
+                    path.display(),
+                    end.damage.map(|d| format!(" ({d})")).unwrap_or_default()
+                )));
+            }
+        }
+        log.sync()?;
+        std::fs::rename(&temporary, path).map_err(io(path))?;
+        log.opened = Instant::now()
+            .checked_sub(Duration::from_secs_f64(position.elapsed_seconds.max(0.0)))
+            .unwrap_or_else(Instant::now);
+        Ok(log)
+    }
+
+    /// Opens a new file at `path` with the channels registered and nothing written.
+    fn open(path: &Path, spec: &ExperimentSpec, options: LogOptions) -> Result<Self, LogError> {
+        let io = |source| LogError::Io {
             path: path.to_owned(),
             source,
-        })?;
+        };
+        let file = File::create(path).map_err(io)?;
+        let handle = file.try_clone().map_err(io)?;
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_threads(0)
@@ -100,10 +190,10 @@ impl LogWriter {
         let policies = channel("PolicyRecord", topics::POLICIES)?;
         let iterations = channel("IterationMetrics", topics::ITERATIONS)?;
         let refits = channel("ManifoldRefit", topics::REFITS)?;
-        let env = spec.env.spec();
         let now = Instant::now();
-        let mut log = Self {
+        Ok(Self {
             writer,
+            file: handle,
             spec: spec_channel,
             evaluations,
             policies,
@@ -115,23 +205,47 @@ impl LogWriter {
             opened: now,
             last_iteration: now,
             current_loop: 0,
-        };
-        let record = v1::ExperimentSpecRecord {
-            spec_toml: spec_toml.to_owned(),
-            env: spec.env.name().to_owned(),
-            algo: spec.algo.name().to_owned(),
-            seed: spec.seed,
-            task_seed: spec.task_seed,
-            param_count: u32::try_from(env.param_count()).unwrap_or(u32::MAX),
-            cell_count: GridArchive::new(env.grid).cell_count() as u64,
-            all_params: options.all_params,
-            writer_version: env!("CARGO_PKG_VERSION").to_owned(),
-        };
-        let mut channel = log.spec;
-        log.write(&mut channel, now_ns(), &record)?;
-        log.spec = channel;
-        log.writer.flush()?;
-        Ok(log)
+        })
+    }
+
+    fn channel(&self, topic: &str) -> Channel {
+        match topic {
+            topics::SPEC => self.spec,
+            topics::EVALUATIONS => self.evaluations,
+            topics::POLICIES => self.policies,
+            topics::ITERATIONS => self.iterations,
+            _ => self.refits,
+        }
+    }
+
+    fn set_channel(&mut self, topic: &str, channel: Channel) {
+        match topic {
+            topics::SPEC => self.spec = channel,
+            topics::EVALUATIONS => self.evaluations = channel,
+            topics::POLICIES => self.policies = channel,
+            topics::ITERATIONS => self.iterations = channel,
+            _ => self.refits = channel,
+        }
+    }
+
+    /// Closes the current chunk and makes everything written so far durable (`fsync`);
+    /// returns how much the log holds, for a checkpoint.
+    pub fn sync(&mut self) -> Result<v1::LogPosition, LogError> {
+        self.writer.flush()?;
+        self.file.sync_data().map_err(|source| LogError::Io {
+            path: "log.mcap".into(),
+            source,
+        })?;
+        Ok(v1::LogPosition {
+            spec: self.spec.sequence,
+            evaluations: self.evaluations.sequence,
+            policies: self.policies.sequence,
+            iterations: self.iterations.sequence,
+            refits: self.refits.sequence,
+            elapsed_seconds: self.opened.elapsed().as_secs_f64(),
+            coverage_rows: 0,
+            all_params: self.options.all_params,
+        })
     }
 
     fn write(

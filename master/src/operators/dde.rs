@@ -10,12 +10,14 @@
 //! - Gaussian: θ + N(0, 0.003² I).
 
 use poms_envs::PolicyShape;
+use poms_proto::v1;
 use rand::RngExt;
 
 use super::mape_isolinedd::{iso_line_dd, other_elite};
 use super::poms::{LearnedManifold, ManifoldKind};
 use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::CheckpointError;
 use crate::config::ManifoldSettings;
 use crate::rng::ChaCha8Rng;
 
@@ -213,6 +215,39 @@ impl Operator for Dde {
 
     fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         self.manifold.refit(archive, rng)
+    }
+
+    fn save_state(&self) -> v1::OperatorState {
+        let mut state = v1::OperatorState::default();
+        self.manifold.save(&mut state);
+        state.bandit = Some(v1::BanditState {
+            counts: self.bandit.counts.clone(),
+            sums: self.bandit.sums.clone(),
+            last_arm: self.last_arm.map(|a| a as u64),
+        });
+        state
+    }
+
+    fn restore_state(&mut self, state: &v1::OperatorState) -> Result<(), CheckpointError> {
+        self.manifold.restore(state)?;
+        let bandit = state
+            .bandit
+            .as_ref()
+            .ok_or_else(|| CheckpointError::Invalid("DDE's bandit state is missing".into()))?;
+        let arms = self.bandit.counts.len();
+        if bandit.counts.len() != arms || bandit.sums.len() != arms {
+            return Err(CheckpointError::Invalid(format!(
+                "DDE's bandit has {} arms in the checkpoint, {arms} here",
+                bandit.counts.len()
+            )));
+        }
+        self.bandit.counts = bandit.counts.clone();
+        self.bandit.sums = bandit.sums.clone();
+        self.last_arm = bandit
+            .last_arm
+            .and_then(|a| usize::try_from(a).ok())
+            .filter(|a| *a < arms);
+        Ok(())
     }
 }
 

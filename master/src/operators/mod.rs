@@ -27,7 +27,10 @@ pub use ps_uniform::PsUniform;
 
 use poms_envs::PolicyShape;
 
+use poms_proto::v1;
+
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::CheckpointError;
 use crate::config::{Algo, ExperimentSpec};
 use crate::rng::ChaCha8Rng;
 
@@ -96,6 +99,17 @@ pub trait Operator: Send {
     /// Refits a learned model on the archive between loops; `None` if nothing is learnt.
     fn refit(&mut self, _archive: &GridArchive, _rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         None
+    }
+
+    /// The state a checkpoint must keep (learned models, bandit statistics); empty for
+    /// operators that keep nothing between iterations.
+    fn save_state(&self) -> v1::OperatorState {
+        v1::OperatorState::default()
+    }
+
+    /// Restores what [`Operator::save_state`] returned.
+    fn restore_state(&mut self, _state: &v1::OperatorState) -> Result<(), CheckpointError> {
+        Ok(())
     }
 }
 

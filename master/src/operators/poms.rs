@@ -8,9 +8,11 @@
 //! the manifold and in Σ_Z.
 
 use poms_envs::PolicyShape;
+use poms_proto::v1;
 
 use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
 use crate::archive::GridArchive;
+use crate::checkpoint::{CheckpointError, codec};
 use crate::config::ManifoldSettings;
 use crate::manifold::autoencoder::Autoencoder;
 use crate::manifold::pca::Pca;
@@ -139,6 +141,50 @@ impl LearnedManifold {
     }
 }
 
+impl LearnedManifold {
+    /// Writes the learned state into `state` (for a checkpoint).
+    pub fn save(&self, state: &mut v1::OperatorState) {
+        state.autoencoder = self
+            .ae
+            .as_ref()
+            .map(codec::autoencoder_to_wire)
+            .unwrap_or_default();
+        state.pca = self.pca.as_ref().map(codec::pca_to_wire);
+        state.threshold = Some(self.threshold);
+        state.spread = self.spread.clone();
+    }
+
+    /// Restores what [`LearnedManifold::save`] wrote.
+    pub fn restore(&mut self, state: &v1::OperatorState) -> Result<(), CheckpointError> {
+        let s = &self.settings;
+        self.ae = if state.autoencoder.is_empty() {
+            None
+        } else {
+            Some(codec::autoencoder_from_wire(
+                &state.autoencoder,
+                self.params,
+                s.hidden_size,
+                s.latent_size,
+            )?)
+        };
+        self.pca = state
+            .pca
+            .as_ref()
+            .map(|p| codec::pca_from_wire(p, self.params))
+            .transpose()?;
+        if self.kind == ManifoldKind::Autoencoder && self.pca.is_some()
+            || self.kind == ManifoldKind::Pca && self.ae.is_some()
+        {
+            return Err(CheckpointError::Invalid(
+                "the checkpoint holds another kind of manifold than this algorithm learns".into(),
+            ));
+        }
+        self.threshold = state.threshold.unwrap_or(f64::INFINITY);
+        self.spread = state.spread.clone();
+        Ok(())
+    }
+}
+
 /// The PoMS family of operators.
 #[derive(Debug, Clone)]
 pub struct LatentSearch {
@@ -258,5 +304,15 @@ impl Operator for LatentSearch {
 
     fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         self.manifold.refit(archive, rng)
+    }
+
+    fn save_state(&self) -> v1::OperatorState {
+        let mut state = v1::OperatorState::default();
+        self.manifold.save(&mut state);
+        state
+    }
+
+    fn restore_state(&mut self, state: &v1::OperatorState) -> Result<(), CheckpointError> {
+        self.manifold.restore(state)
     }
 }

@@ -33,6 +33,48 @@ impl CoverageCsv {
         Ok(Self { out })
     }
 
+    /// Reopens the file of an interrupted run, keeping its header and first `rows` rows
+    /// (those up to the checkpoint) and dropping the rest, then appends from there.
+    pub fn resume(path: &Path, rows: u64) -> std::io::Result<Self> {
+        let text = std::fs::read_to_string(path)?;
+        let mut lines = text.lines();
+        if lines.next() != Some(HEADER) {
+            return Err(std::io::Error::other(format!(
+                "{} does not start with the coverage.csv header",
+                path.display()
+            )));
+        }
+        let kept: Vec<&str> = lines.take(rows as usize).collect();
+        if kept.len() as u64 != rows {
+            return Err(std::io::Error::other(format!(
+                "{} holds {} rows, the checkpoint counted {rows}",
+                path.display(),
+                kept.len()
+            )));
+        }
+        let temporary = path.with_extension("csv.resuming");
+        {
+            let mut out = BufWriter::new(File::create(&temporary)?);
+            writeln!(out, "{HEADER}")?;
+            for line in kept {
+                writeln!(out, "{line}")?;
+            }
+            out.flush()?;
+            out.get_ref().sync_all()?;
+        }
+        std::fs::rename(&temporary, path)?;
+        let file = std::fs::OpenOptions::new().append(true).open(path)?;
+        Ok(Self {
+            out: BufWriter::new(file),
+        })
+    }
+
+    /// Makes every row written so far durable (`fsync`), for a checkpoint.
+    pub fn sync(&mut self) -> std::io::Result<()> {
+        self.out.flush()?;
+        self.out.get_ref().sync_data()
+    }
+
     /// Appends one row and flushes it.
     pub fn write(&mut self, r: &IterationRecord) -> std::io::Result<()> {
         let optional = |v: Option<String>| v.unwrap_or_default();

@@ -50,6 +50,8 @@ pub struct ServeConfig {
     pub max_message_bytes: usize,
     /// Spec and chunk limits.
     pub limits: Limits,
+    /// Resume the interrupted experiments found under `results_root` at start-up.
+    pub resume: bool,
 }
 
 impl ServeConfig {
@@ -68,6 +70,7 @@ impl ServeConfig {
                 max_batch_size: 100_000,
                 max_chunk: 256,
             },
+            resume: true,
         }
     }
 }
@@ -105,6 +108,17 @@ pub async fn serve_with_dispatcher(
         config.results_root.clone(),
         config.limits,
     ));
+    if config.resume {
+        let (resumed, failed) = registry.resume_interrupted();
+        if !resumed.is_empty() || !failed.is_empty() {
+            tracing::info!(
+                resumed = resumed.len(),
+                not_resumable = failed.len(),
+                "interrupted experiments under {}",
+                config.results_root.display()
+            );
+        }
+    }
     let guard = RequireToken::new(config.token.as_deref());
     let check = move |request| guard.check(request);
 

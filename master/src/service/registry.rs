@@ -11,10 +11,20 @@ use tokio::sync::watch;
 use super::dispatcher::Dispatcher;
 use super::remote_pool::RemotePool;
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint;
 use crate::config::{ExperimentSpec, SpecError};
 use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use crate::operators::Candidate;
-use crate::results::{self, ResultsError};
+use crate::output::ArchiveFiles;
+use crate::results::{self, Interrupted, ResultsError};
+
+/// What an experiment thread starts from.
+enum Start {
+    /// A new experiment into an empty folder.
+    Fresh(Box<Experiment>),
+    /// An interrupted one, from its checkpoint.
+    Resumed(Box<Interrupted>),
+}
 
 /// Limits a submitted spec must respect on this master.
 #[derive(Debug, Clone, Copy)]
@@ -153,12 +163,81 @@ impl Registry {
             .unwrap_or_else(|| unreachable!("an unbounded range always has a free name"));
         results::prepare_dir(&dir, false)?;
         let experiment = Experiment::new(spec.clone())?;
+        let entry = self.start(
+            &mut experiments,
+            id,
+            dir,
+            Start::Fresh(Box::new(experiment)),
+        );
+        tracing::info!(experiment = %entry.id, "experiment submitted");
+        Ok(entry)
+    }
+
+    /// Resumes every interrupted experiment under the results root: folders with a
+    /// checkpoint and no archive export, left by a master that was killed or stopped.
+    /// Each keeps its id (its folder's name). Returns the ids resumed and, for folders
+    /// that could not be, why.
+    pub fn resume_interrupted(&self) -> (Vec<String>, Vec<(PathBuf, ResultsError)>) {
+        let mut folders: Vec<PathBuf> = std::fs::read_dir(&self.results_root)
+            .map(|entries| {
+                entries
+                    .filter_map(Result::ok)
+                    .map(|e| e.path())
+                    .filter(|p| {
+                        checkpoint::path_in(p).exists() && !ArchiveFiles::in_dir(p).csv.exists()
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        folders.sort();
+        let (mut resumed, mut failed) = (Vec::new(), Vec::new());
+        for dir in folders {
+            let Some(id) = dir.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+                continue;
+            };
+            let mut experiments = self.lock();
+            if experiments.iter().any(|e| e.id == id) {
+                continue;
+            }
+            match Interrupted::load(&dir) {
+                Ok(interrupted) => {
+                    let entry = self.start(
+                        &mut experiments,
+                        id,
+                        dir,
+                        Start::Resumed(Box::new(interrupted)),
+                    );
+                    tracing::info!(experiment = %entry.id, "interrupted experiment resumed");
+                    resumed.push(entry.id.clone());
+                }
+                Err(error) => {
+                    tracing::warn!(folder = %dir.display(), "cannot resume: {error}");
+                    failed.push((dir, error));
+                }
+            }
+        }
+        (resumed, failed)
+    }
+
+    /// Registers an experiment and starts its thread.
+    fn start(
+        &self,
+        experiments: &mut Vec<Arc<Entry>>,
+        id: String,
+        dir: PathBuf,
+        start: Start,
+    ) -> Arc<Entry> {
+        let (spec, evaluations) = match &start {
+            Start::Fresh(e) => (e.spec().clone(), e.evaluations()),
+            Start::Resumed(i) => (i.spec().clone(), i.experiment.evaluations()),
+        };
         let progress = v1::Progress {
             experiment_id: id.clone(),
             state: v1::ExperimentState::Running as i32,
             env: spec.env.to_string(),
             algo: spec.algo.to_string(),
             budget: spec.evals,
+            evaluations,
             results_dir: dir.display().to_string(),
             ..Default::default()
         };
@@ -171,7 +250,6 @@ impl Registry {
             snapshot: Mutex::new(None),
         });
         experiments.push(Arc::clone(&entry));
-        drop(experiments);
 
         let pool = RemotePool::new(
             Arc::clone(&self.dispatcher),
@@ -184,7 +262,7 @@ impl Registry {
             .name(format!("experiment {id}"))
             .spawn(move || {
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    run_experiment(&runner, experiment, pool);
+                    run_experiment(&runner, start, pool);
                 }));
                 if outcome.is_err() {
                     // A bug, not bad input: report it rather than leave watchers hanging.
@@ -200,17 +278,33 @@ impl Registry {
                 p.error = format!("could not start a thread: {error}");
             });
         }
-        tracing::info!(experiment = %id, "experiment submitted");
-        Ok(entry)
+        entry
     }
 }
 
-fn run_experiment(entry: &Entry, mut experiment: Experiment, mut pool: RemotePool) {
+fn run_experiment(entry: &Entry, start: Start, mut pool: RemotePool) {
     let mut publisher = Publisher {
         entry,
         loop_index: 0,
     };
-    let outcome = results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
+    let (experiment, outcome) = match start {
+        Start::Fresh(mut experiment) => {
+            let outcome = results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
+            (*experiment, outcome)
+        }
+        Start::Resumed(mut interrupted) => {
+            entry.set_snapshot(interrupted.experiment.archive());
+            let outcome =
+                results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);
+            (interrupted.experiment, outcome)
+        }
+    };
+    if outcome.is_err() && entry.cancelled.load(Ordering::SeqCst) {
+        // A cancelled experiment is not resumed when the master restarts.
+        if let Err(error) = checkpoint::remove(&entry.dir) {
+            tracing::warn!(experiment = %entry.id, "removing the checkpoint: {error}");
+        }
+    }
     entry.set_snapshot(experiment.archive());
     entry.progress.send_modify(|p| {
         p.evaluations = experiment.evaluations();

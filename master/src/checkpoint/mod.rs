@@ -1,0 +1,159 @@
+//! Checkpoints: an experiment's whole search state at a loop boundary, in
+//! `checkpoint.pb` (a `poms.v1.Checkpoint`) beside its results, so that `run --resume` and
+//! a restarted `serve` carry on exactly where it stopped.
+//!
+//! Why loop boundaries: between loops the only state is the archive, the counters, the
+//! random streams and the operator's model (the autoencoder's weights carry over between
+//! refits; Adam restarts at every refit, so no optimiser state is needed). A checkpoint is
+//! written with a temporary file, `fsync` and `rename`, after the log and `coverage.csv`
+//! were flushed to disk, so the file on disk is always a complete earlier checkpoint and
+//! everything it points to is on disk too.
+
+pub mod codec;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use poms_proto::v1;
+use prost::Message;
+
+/// File name of the checkpoint inside a results folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.pb";
+
+/// The [`v1::Checkpoint::format_version`] this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Why a checkpoint could not be written, read or restored.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// There is no checkpoint to resume from.
+    #[error(
+        "{0} holds no checkpoint: the run stopped before its first loop ended (or never \
+         started); start it again with --overwrite"
+    )]
+    Missing(PathBuf),
+    /// The file is not a checkpoint.
+    #[error("{path} is not a PoMS checkpoint: {source}")]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: prost::DecodeError,
+    },
+    /// The checkpoint comes from another format version.
+    #[error(
+        "the checkpoint has format version {found}; this poms-master reads version {FORMAT_VERSION}"
+    )]
+    Version {
+        /// The version in the file.
+        found: u32,
+    },
+    /// The checkpoint does not fit the experiment it is restored into.
+    #[error("the checkpoint does not fit this experiment: {0}")]
+    Invalid(String),
+}
+
+/// Path of the checkpoint in results folder `dir`.
+pub fn path_in(dir: &Path) -> PathBuf {
+    dir.join(CHECKPOINT_FILE)
+}
+
+/// Writes `checkpoint` to `dir/checkpoint.pb` atomically: a reader (or a crash) sees the
+/// previous checkpoint or this one, never a mix.
+pub fn write(dir: &Path, checkpoint: &v1::Checkpoint) -> Result<(), CheckpointError> {
+    let path = path_in(dir);
+    let temporary = dir.join(format!("{CHECKPOINT_FILE}.tmp"));
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| CheckpointError::Io { path, source }
+    };
+    let mut file = std::fs::File::create(&temporary).map_err(io(&temporary))?;
+    file.write_all(&checkpoint.encode_to_vec())
+        .map_err(io(&temporary))?;
+    file.sync_all().map_err(io(&temporary))?;
+    drop(file);
+    std::fs::rename(&temporary, &path).map_err(io(&path))?;
+    // Make the rename itself durable.
+    if let Ok(folder) = std::fs::File::open(dir) {
+        folder.sync_all().ok();
+    }
+    Ok(())
+}
+
+/// Reads `dir/checkpoint.pb`.
+pub fn read(dir: &Path) -> Result<v1::Checkpoint, CheckpointError> {
+    let path = path_in(dir);
+    let bytes = match std::fs::read(&path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(CheckpointError::Missing(dir.to_owned()));
+        }
+        Err(source) => return Err(CheckpointError::Io { path, source }),
+    };
+    let checkpoint =
+        v1::Checkpoint::decode(bytes.as_slice()).map_err(|source| CheckpointError::Decode {
+            path: path.clone(),
+            source,
+        })?;
+    if checkpoint.format_version != FORMAT_VERSION {
+        return Err(CheckpointError::Version {
+            found: checkpoint.format_version,
+        });
+    }
+    Ok(checkpoint)
+}
+
+/// Removes the checkpoint of a finished run (it is a copy of the final archive).
+pub fn remove(dir: &Path) -> Result<(), CheckpointError> {
+    let path = path_in(dir);
+    match std::fs::remove_file(&path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(source) => Err(CheckpointError::Io { path, source }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_checkpoint_reads_back_and_a_foreign_file_is_refused() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        assert!(matches!(read(dir.path()), Err(CheckpointError::Missing(_))));
+        let checkpoint = v1::Checkpoint {
+            format_version: FORMAT_VERSION,
+            spec_toml: "seed = 1\n".into(),
+            evaluations: 42,
+            ..Default::default()
+        };
+        write(dir.path(), &checkpoint).expect("written");
+        assert_eq!(read(dir.path()).expect("read"), checkpoint);
+        assert!(!dir.path().join(format!("{CHECKPOINT_FILE}.tmp")).exists());
+
+        std::fs::write(path_in(dir.path()), b"\xff\xff\xff not protobuf").expect("overwrite");
+        assert!(matches!(
+            read(dir.path()),
+            Err(CheckpointError::Decode { .. })
+        ));
+
+        let old = v1::Checkpoint {
+            format_version: FORMAT_VERSION + 1,
+            ..Default::default()
+        };
+        write(dir.path(), &old).expect("written");
+        assert!(
+            matches!(read(dir.path()), Err(CheckpointError::Version { found }) if found == FORMAT_VERSION + 1)
+        );
+        remove(dir.path()).expect("removed");
+        remove(dir.path()).expect("removing twice is fine");
+    }
+}
