@@ -409,6 +409,7 @@ fn refits_are_logged_and_replayed_into_the_coverage_columns() {
             Some(RefitReport {
                 test_loss: 0.125,
                 epochs: 7,
+                detail: None,
             }),
         ),
     ] {
@@ -462,5 +463,38 @@ fn refits_are_logged_and_replayed_into_the_coverage_columns() {
     assert!(
         rows.lines().nth(2).expect("row 2").ends_with(",0.125,7"),
         "{rows}"
+    );
+}
+
+#[test]
+fn a_poms_run_logs_each_refit_s_loss_curves_and_weights() {
+    let dir = scratch("refit-weights");
+    let mut spec = small_spec(600);
+    spec.algo = poms_master::config::Algo::Poms;
+    spec.initial_population = 200;
+    spec.batch_size = 100;
+    spec.iterations_per_loop = 2;
+    spec.manifold.hidden_size = 8;
+    spec.manifold.latent_size = Some(3);
+    spec.manifold.max_epochs = 4;
+    spec.manifold.stop_window = 50;
+    run(&dir, spec.clone(), LogOptions::default());
+    let contents = log::read_log_file(&dir.join(LOG_FILE)).expect("reads");
+    let p = spec.env.spec().param_count();
+    let (h, m) = (8, 3);
+    let weights = p * h + h + h * m + m + m * h + h + h * p + p;
+    assert_eq!(contents.refits.len(), 2, "two loops, two refits");
+    for refit in &contents.refits {
+        assert_eq!(refit.epochs, 4);
+        assert_eq!(refit.weights.len(), 4 * weights, "loop {}", refit.r#loop);
+        assert_eq!(refit.train_loss_curve.len(), 4 * 4);
+        let test = poms_proto::unpack_f32(&refit.test_loss_curve, 4).expect("4 epochs");
+        assert_eq!(test[3], refit.test_loss as f32);
+        let train = poms_proto::unpack_f32(&refit.train_loss_curve, 4).expect("4 epochs");
+        assert!(train.iter().all(|v| v.is_finite() && *v > 0.0), "{train:?}");
+    }
+    assert_ne!(
+        contents.refits[0].weights, contents.refits[1].weights,
+        "the second refit trained further"
     );
 }

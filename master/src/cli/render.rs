@@ -56,6 +56,18 @@ fn labels(env: EnvKind) -> &'static [&'static str] {
     }
 }
 
+/// Renders the elite of `cell` in the results folder `run` (to `run/render-cell-CELL.png`).
+pub fn render_elite(run: &std::path::Path, cell: usize) -> anyhow::Result<()> {
+    render(RenderArgs {
+        run: Some(run.to_owned()),
+        cell: Some(cell),
+        params: None,
+        env: None,
+        task_seed: 0,
+        out: None,
+    })
+}
+
 pub fn render(args: RenderArgs) -> anyhow::Result<()> {
     let (env, task_seed, params, expected_cell, out) = match (&args.run, &args.params) {
         (Some(run), _) => {

@@ -20,9 +20,10 @@ pub struct ReplayArgs {
     /// Re-run the elite of this cell too (repeatable).
     #[arg(long = "cell")]
     cells: Vec<usize>,
-    /// Render the --cell elites to this PNG (no renderer in this build yet: skipped).
+    /// Also draw each --cell elite's rollout, from the rebuilt archive, as
+    /// OUT/render-cell-CELL.png (as `poms-master render` does).
     #[arg(long, requires = "cells")]
-    render: Option<PathBuf>,
+    render: bool,
     /// Threads for re-running elites (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -32,16 +33,15 @@ pub fn replay(args: ReplayArgs) -> anyhow::Result<()> {
     let options = ReplayOptions {
         out: args.out,
         verify_cells: args.verify_cells,
-        cells: args.cells,
+        cells: args.cells.clone(),
         threads: args.threads,
     };
     let report = replay_log(&args.log, &options)?;
     println!("{report}");
-    if let Some(png) = args.render {
-        println!(
-            "render: skipped ({} not written: this build has no policy renderer)",
-            png.display()
-        );
+    if args.render {
+        for cell in &args.cells {
+            super::render::render_elite(&report.out, *cell)?;
+        }
     }
     if report.passed() {
         Ok(())

@@ -519,11 +519,15 @@ impl Rebuild {
         }
         let opens_loop = self.previous_loop != Some(metrics.r#loop);
         self.previous_loop = Some(metrics.r#loop);
-        let refit = self
-            .refits
-            .get(&metrics.r#loop)
-            .filter(|_| opens_loop)
-            .map(|&(test_loss, epochs)| RefitReport { test_loss, epochs });
+        let refit =
+            self.refits
+                .get(&metrics.r#loop)
+                .filter(|_| opens_loop)
+                .map(|&(test_loss, epochs)| RefitReport {
+                    test_loss,
+                    epochs,
+                    detail: None,
+                });
         let mutated = parameter + latent;
         let record = IterationRecord {
             evaluations: self.next_id,
@@ -552,8 +556,9 @@ fn check_metrics(record: &IterationRecord, m: &v1::IterationMetrics) -> Result<(
         && record.failed as u64 == m.failed
         && record.parameter_space_share.map(f64::to_bits)
             == m.parameter_space_share.map(f64::to_bits)
-        && record.refit.map(|r| r.test_loss.to_bits()) == m.refit_test_loss.map(f64::to_bits)
-        && record.refit.map(|r| r.epochs) == m.refit_epochs;
+        && record.refit.as_ref().map(|r| r.test_loss.to_bits())
+            == m.refit_test_loss.map(f64::to_bits)
+        && record.refit.as_ref().map(|r| r.epochs) == m.refit_epochs;
     if same {
         Ok(())
     } else {

@@ -339,8 +339,8 @@ impl LogWriter {
             replaced: record.replaced as u64,
             failed: record.failed as u64,
             parameter_space_share: record.parameter_space_share,
-            refit_test_loss: record.refit.map(|r| r.test_loss),
-            refit_epochs: record.refit.map(|r| r.epochs),
+            refit_test_loss: record.refit.as_ref().map(|r| r.test_loss),
+            refit_epochs: record.refit.as_ref().map(|r| r.epochs),
             evaluations_per_second: if seconds > 0.0 {
                 candidates.len() as f64 / seconds
             } else {
@@ -361,19 +361,18 @@ impl LogWriter {
     }
 }
 
-/// The [`v1::ManifoldRefit`] logged for a refit that opened `loop_index`.
-///
-/// Hook for the manifold operators: today a [`RefitReport`] carries the test loss and the
-/// epoch count; when it also carries the loss curves and the weights, pack them here with
-/// [`poms_proto::pack_f32`] into `train_loss_curve`, `test_loss_curve` and `weights`.
+/// The [`v1::ManifoldRefit`] logged for a refit that opened `loop_index`: its loss, epochs,
+/// loss curves and the model's weights after it.
 pub fn refit_record(loop_index: u64, report: &RefitReport) -> v1::ManifoldRefit {
+    let detail = report.detail.as_deref();
+    let pack = |values: Option<&Vec<f32>>| values.map(|v| packed(v)).unwrap_or_default();
     v1::ManifoldRefit {
         r#loop: loop_index,
         test_loss: report.test_loss,
         epochs: report.epochs,
-        train_loss_curve: Vec::new(),
-        test_loss_curve: Vec::new(),
-        weights: Vec::new(),
+        train_loss_curve: pack(detail.map(|d| &d.train_curve)),
+        test_loss_curve: pack(detail.map(|d| &d.test_curve)),
+        weights: pack(detail.map(|d| &d.weights)),
     }
 }
 

@@ -123,6 +123,24 @@ impl Autoencoder {
         }
     }
 
+    /// Every weight and bias, encoder first, each layer's weights `[in, out]` then its
+    /// biases (what the log records after a refit).
+    pub fn flat_weights(&self) -> Vec<f32> {
+        let layers = [
+            &self.enc_hidden,
+            &self.enc_latent,
+            &self.dec_hidden,
+            &self.dec_out,
+        ];
+        let mut out =
+            Vec::with_capacity(layers.iter().map(|l| l.weight.len() + l.bias.len()).sum());
+        for layer in layers {
+            out.extend_from_slice(&layer.weight);
+            out.extend_from_slice(&layer.bias);
+        }
+        out
+    }
+
     /// Hidden width.
     pub fn hidden_size(&self) -> usize {
         self.enc_hidden.outputs
@@ -168,9 +186,55 @@ fn inference_device() -> Device {
     Device::ndarray()
 }
 
+/// Fewest rows worth a thread of their own in [`batch_forward`].
+const ROWS_PER_THREAD: usize = 32;
+
+/// Threads for batched inference: the cores, as the evaluator's threads sit idle while the
+/// operator proposes children (at most 8: the batches are a few hundred rows).
+fn inference_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(8))
+}
+
 /// Applies `layers` (each optionally followed by ELU) to `rows` (n × layers[0].inputs) as
-/// batched f32 matrix products on burn's single-threaded ndarray backend.
+/// batched f32 matrix products, the rows split over [`inference_threads`] scoped threads.
+///
+/// Every output row is a function of its input row alone, computed by the same kernels
+/// whatever the split (the test `batched_rows_do_not_depend_on_the_split` holds this to the
+/// bit), so results do not depend on the machine's core count.
 fn batch_forward(rows: Vec<f32>, n: usize, layers: &[(&Dense, bool)]) -> Vec<f32> {
+    let threads = inference_threads().min(n / ROWS_PER_THREAD).max(1);
+    batch_forward_split(rows, n, layers, threads)
+}
+
+fn batch_forward_split(
+    rows: Vec<f32>,
+    n: usize,
+    layers: &[(&Dense, bool)],
+    threads: usize,
+) -> Vec<f32> {
+    let width = layers.first().map_or(0, |(l, _)| l.inputs);
+    if threads <= 1 || n < 2 || width == 0 {
+        return batch_forward_serial(rows, n, layers);
+    }
+    let per = n.div_ceil(threads);
+    let parts: Vec<Vec<f32>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = rows
+            .chunks(per * width)
+            .map(|chunk| {
+                let count = chunk.len() / width;
+                scope.spawn(move || batch_forward_serial(chunk.to_vec(), count, layers))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_default())
+            .collect()
+    });
+    parts.concat()
+}
+
+/// [`batch_forward`] on the calling thread (burn's single-threaded ndarray backend).
+fn batch_forward_serial(rows: Vec<f32>, n: usize, layers: &[(&Dense, bool)]) -> Vec<f32> {
     let device = inference_device();
     let Some((first, _)) = layers.first() else {
         return rows;
@@ -329,6 +393,40 @@ impl Manifold for Autoencoder {
 mod tests {
     use super::*;
     use crate::rng::{Stream, stream};
+
+    #[test]
+    fn batched_rows_do_not_depend_on_the_split() {
+        let mut rng = stream(5, Stream::Manifold);
+        let ae = Autoencoder::new(301, 37, 7, &mut rng);
+        let n = 203;
+        let rows: Vec<f32> = (0..n * 301)
+            .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+            .collect();
+        let layers = [(&ae.enc_hidden, true), (&ae.enc_latent, false)];
+        let whole = batch_forward_serial(rows.clone(), n, &layers);
+        for threads in [2, 3, 8] {
+            let split = batch_forward_split(rows.clone(), n, &layers, threads);
+            assert!(
+                whole
+                    .iter()
+                    .zip(&split)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+                    && whole.len() == split.len(),
+                "{threads} threads change the bits"
+            );
+        }
+        let one_by_one: Vec<f32> = rows
+            .chunks(301)
+            .flat_map(|row| batch_forward_serial(row.to_vec(), 1, &layers))
+            .collect();
+        assert!(
+            whole
+                .iter()
+                .zip(&one_by_one)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "a row alone differs from the same row in a batch"
+        );
+    }
 
     fn small() -> Autoencoder {
         Autoencoder::new(40, 12, 5, &mut stream(5, Stream::Manifold))

@@ -42,6 +42,8 @@ pub struct TrainReport {
     pub test_loss: f64,
     /// The held-out loss after every epoch.
     pub test_curve: Vec<f64>,
+    /// The mean training minibatch loss of every epoch.
+    pub train_curve: Vec<f64>,
 }
 
 #[derive(Module, Debug)]
@@ -191,15 +193,19 @@ pub fn train(
         .with_epsilon(1e-8)
         .init();
     let mut curve = Vec::new();
+    let mut train_curve = Vec::new();
     let mut epochs = 0;
     while epochs < config.max_epochs {
         shuffle(&mut train_rows, rng);
+        let mut epoch_loss = 0.0;
         for batch in train_rows.chunks(config.batch_size.max(1)) {
             let x = rows_tensor(data, batch, &device);
             let l = loss(&net, x);
+            epoch_loss += scalar(l.clone().detach()) * batch.len() as f64;
             let grads = GradientsParams::from_grads(l.backward(), &net);
             net = optimiser.step(config.learning_rate, net, grads);
         }
+        train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
         epochs += 1;
         curve.push(scalar(loss(&net, test.clone()).detach()));
         if curve.len() >= config.window.max(2)
@@ -213,6 +219,7 @@ pub fn train(
         epochs,
         test_loss: curve.last().copied().unwrap_or(f64::NAN),
         test_curve: curve,
+        train_curve,
     };
     (trained, report)
 }

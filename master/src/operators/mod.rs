@@ -68,12 +68,27 @@ impl Candidate {
 }
 
 /// What a refit of a learned model reports (coverage.csv columns and logs).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RefitReport {
     /// Held-out reconstruction error after training.
     pub test_loss: f64,
     /// Training epochs run.
     pub epochs: u64,
+    /// Loss curves and the model's weights, for the log (`None` when rebuilt from a log).
+    pub detail: Option<std::sync::Arc<RefitDetail>>,
+}
+
+/// The bulky part of a refit's report, logged on `/manifold/refits`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RefitDetail {
+    /// Mean training minibatch loss per epoch.
+    pub train_curve: Vec<f32>,
+    /// Held-out loss per epoch.
+    pub test_curve: Vec<f32>,
+    /// The model's parameters after the refit, in its own order (the autoencoder: each
+    /// layer's weights `[in, out]` then biases, encoder first; PCA: the mean, then the
+    /// P × M basis row-major, as f32).
+    pub weights: Vec<f32>,
 }
 
 /// A search algorithm, as the driver sees it.

@@ -10,7 +10,9 @@
 use poms_envs::PolicyShape;
 use poms_proto::v1;
 
-use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
+use std::sync::Arc;
+
+use super::{Candidate, Operator, Origin, RefitDetail, RefitReport, sampling, selection};
 use crate::archive::GridArchive;
 use crate::checkpoint::{CheckpointError, codec};
 use crate::config::ManifoldSettings;
@@ -92,18 +94,34 @@ impl LearnedManifold {
                     Autoencoder::new(self.params, s.hidden_size, s.latent_size, rng)
                 });
                 let (trained, report) = train(&current, &data, &s.train, rng);
+                let detail = RefitDetail {
+                    train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
+                    test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
+                    weights: trained.flat_weights(),
+                };
                 self.ae = Some(trained);
                 RefitReport {
                     test_loss: report.test_loss,
                     epochs: report.epochs,
+                    detail: Some(Arc::new(detail)),
                 }
             }
             ManifoldKind::Pca => {
                 let pca = Pca::fit(&data, self.settings.latent_size, rng);
+                let weights = pca
+                    .mean
+                    .iter()
+                    .chain(&pca.basis.data)
+                    .map(|v| *v as f32)
+                    .collect();
                 self.pca = Some(pca);
                 RefitReport {
                     test_loss: f64::NAN,
                     epochs: 0,
+                    detail: Some(Arc::new(RefitDetail {
+                        weights,
+                        ..RefitDetail::default()
+                    })),
                 }
             }
         };

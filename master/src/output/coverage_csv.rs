@@ -90,8 +90,8 @@ impl CoverageCsv {
             r.replaced,
             r.failed,
             optional(r.parameter_space_share.map(|s| s.to_string())),
-            optional(r.refit.map(|f| f.test_loss.to_string())),
-            optional(r.refit.map(|f| f.epochs.to_string())),
+            optional(r.refit.as_ref().map(|f| f.test_loss.to_string())),
+            optional(r.refit.as_ref().map(|f| f.epochs.to_string())),
         )?;
         self.out.flush()
     }

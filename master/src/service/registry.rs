@@ -351,7 +351,7 @@ impl Observer for Publisher<'_> {
             p.filled = record.filled as u64;
             p.r#loop = record.loop_index;
             p.parameter_space_share = record.parameter_space_share;
-            if let Some(refit) = record.refit {
+            if let Some(refit) = &record.refit {
                 p.manifold_test_loss = Some(refit.test_loss);
             }
         });
