@@ -6,11 +6,12 @@
 //! - `refit`: one AE refit on a 10,000-policy archive of walker-sized parameters (synthetic).
 //! - `schedule`: AE schedules compared on a real 2D-Striker archive (held-out error, time).
 //! - `loop`: share of a PoMS loop's wall time spent outside rollouts, paper schedule,
-//!   2 evaluator threads, 2D-Striker.
+//!   2 evaluator threads (2D-Striker unless POMS_BENCH_ENV says otherwise).
 //!
 //! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper schedule's epochs in
 //! `schedule`, default 1000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
-//! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10).
+//! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10), POMS_BENCH_COVARIANCE
+//! (`paper` or `pinv` in `loop`, default paper).
 
 use std::time::Instant;
 
@@ -227,29 +228,44 @@ impl<E: Evaluator> Evaluator for Timed<E> {
 fn poms_loop_share() {
     let loops = env_usize("POMS_BENCH_LOOPS", 2) as u64;
     let evals = 2000 + loops * 100 * 200;
-    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, evals, 0);
-    let mut experiment = Experiment::new(spec).expect("valid");
+    let env: EnvKind = std::env::var("POMS_BENCH_ENV")
+        .map(|e| e.parse().expect("an env name"))
+        .unwrap_or(EnvKind::Striker2d);
+    let mut spec = ExperimentSpec::paper(env, Algo::Poms, evals, 0);
+    if let Ok(mode) = std::env::var("POMS_BENCH_COVARIANCE") {
+        spec.manifold.latent_covariance = mode.parse().expect("paper or pinv");
+    }
+    let mut experiment = Experiment::new(spec.clone()).expect("valid");
     let mut pool = Timed {
         inner: LocalPool::new(2),
         seconds: 0.0,
     };
-    let mut wall = 0.0;
-    let mut rollouts_before = 0.0;
+    let (mut wall, mut rollouts) = (0.0, 0.0);
+    // Outside-rollout time of iterations that open a loop (refit + ask + archive) and of
+    // the others (ask + archive), to split the refit out.
+    let (mut opening, mut other, mut other_count) = (0.0, 0.0, 0usize);
     let mut refits = Vec::new();
     let (mut latent, mut mutated) = (0usize, 0usize);
     loop {
         let start = Instant::now();
+        let before = pool.seconds;
         let Some(step) = experiment.step(&mut pool).expect("runs") else {
             break;
         };
         let (record, candidates) = (step.record, step.candidates);
         if record.loop_index == 0 {
-            rollouts_before = pool.seconds;
             continue;
         }
-        wall += start.elapsed().as_secs_f64();
-        if let Some(r) = record.refit {
+        let step_wall = start.elapsed().as_secs_f64();
+        let step_rollouts = pool.seconds - before;
+        wall += step_wall;
+        rollouts += step_rollouts;
+        if let Some(r) = &record.refit {
             refits.push((r.epochs, (r.test_loss * 1e4).round() / 1e4));
+            opening += step_wall - step_rollouts;
+        } else {
+            other += step_wall - step_rollouts;
+            other_count += 1;
         }
         mutated += candidates.len();
         latent += candidates
@@ -257,11 +273,14 @@ fn poms_loop_share() {
             .filter(|c| c.origin == poms_master::operators::Origin::LatentSpace)
             .count();
     }
-    let rollouts = pool.seconds - rollouts_before;
+    let per_iteration = other / other_count.max(1) as f64;
+    let refit_seconds = opening - per_iteration * refits.len() as f64;
     println!(
-        "loop: {loops} PoMS loops on 2D-Striker at the paper schedule (100 × 200 evaluations, measured default AE schedule), 2 threads: wall {wall:.1} s, rollouts {rollouts:.1} s, outside rollouts {:.1} s = {:.1}% ; refits (epochs, held-out) {refits:?}; latent children {latent}/{mutated}",
+        "loop[{env}, {}]: {loops} PoMS loops at the paper schedule (100 × 200 evaluations, measured default AE schedule), 2 threads: wall {wall:.1} s, rollouts {rollouts:.1} s, outside rollouts {:.1} s = {:.1}% (refits {refit_seconds:.1} s, children + archive {:.1} ms per iteration); refits (epochs, held-out) {refits:?}; latent children {latent}/{mutated}",
+        spec.manifold.latent_covariance,
         wall - rollouts,
-        100.0 * (wall - rollouts) / wall.max(1e-9)
+        100.0 * (wall - rollouts) / wall.max(1e-9),
+        1e3 * per_iteration
     );
 }
 

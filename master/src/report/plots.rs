@@ -392,6 +392,21 @@ fn draw_heatmaps<DB: DrawingBackend>(
         }))?;
     }
 
+    if max_count == 1 {
+        // One elite per pixel (a 2-D grid): a key, not a colour bar.
+        let key = |y: i32, colour: RGBColor, label: &str| -> DrawResult<DB> {
+            bar_area.draw(&Rectangle::new([(10, y), (28, y + 18)], colour.filled()))?;
+            bar_area.draw(&Rectangle::new(
+                [(10, y), (28, y + 18)],
+                BLACK.stroke_width(1),
+            ))?;
+            bar_area.draw_text(label, &(FONT, 15).into_text_style(&bar_area), (34, y + 1))?;
+            Ok(())
+        };
+        key(60, colour(1), "filled")?;
+        key(90, EMPTY_CELL, "empty")?;
+        return root.present();
+    }
     // Colour bar: one band per count, labelled on the right.
     let mut bar = ChartBuilder::on(&bar_area)
         .margin_top(40)
