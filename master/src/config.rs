@@ -350,6 +350,23 @@ pub struct SpecError {
 }
 
 #[cfg(test)]
+impl ExperimentSpec {
+    /// A small 2D-Striker schedule (100 initial policies, batches of 50) with a tiny
+    /// autoencoder, for unit tests of the driver and the operators.
+    pub(crate) fn tiny(algo: Algo, evals: u64, seed: u64, iterations_per_loop: u64) -> Self {
+        let mut spec = Self::paper(poms_envs::EnvKind::Striker2d, algo, evals, seed);
+        spec.initial_population = 100;
+        spec.batch_size = 50;
+        spec.iterations_per_loop = iterations_per_loop;
+        spec.manifold.hidden_size = 16;
+        spec.manifold.latent_size = Some(4);
+        spec.manifold.max_epochs = 5;
+        spec.manifold.stop_window = 3;
+        spec
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 

@@ -357,15 +357,7 @@ mod tests {
     }
 
     fn small(algo: Algo) -> ExperimentSpec {
-        let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, algo, 700, 5);
-        spec.initial_population = 100;
-        spec.batch_size = 50;
-        spec.iterations_per_loop = 3;
-        spec.manifold.hidden_size = 16;
-        spec.manifold.latent_size = Some(4);
-        spec.manifold.max_epochs = 5;
-        spec.manifold.stop_window = 3;
-        spec
+        ExperimentSpec::tiny(algo, 700, 5, 3)
     }
 
     fn elites(experiment: &Experiment) -> Vec<(usize, Vec<f32>, Vec<f32>)> {

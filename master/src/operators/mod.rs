@@ -152,19 +152,10 @@ mod tests {
     use super::*;
     use crate::driver::Experiment;
     use crate::evaluator::LocalPool;
-    use poms_envs::EnvKind;
 
     /// A small schedule on striker2d: 3 loops after the initial population, a tiny AE.
     fn small(algo: Algo, seed: u64) -> ExperimentSpec {
-        let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, algo, 400, seed);
-        spec.initial_population = 100;
-        spec.batch_size = 50;
-        spec.iterations_per_loop = 2;
-        spec.manifold.hidden_size = 16;
-        spec.manifold.latent_size = Some(4);
-        spec.manifold.max_epochs = 5;
-        spec.manifold.stop_window = 3;
-        spec
+        ExperimentSpec::tiny(algo, 400, seed, 2)
     }
 
     type Cells = Vec<(usize, Vec<f32>)>;
