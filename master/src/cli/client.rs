@@ -30,6 +30,15 @@ pub struct Connection {
 type Client = ExperimentsClient<InterceptedService<Channel, BearerToken>>;
 
 impl Connection {
+    /// A connection to `master`.
+    pub fn new(master: String, token: Option<String>, tls_ca: Option<PathBuf>) -> Self {
+        Self {
+            master,
+            token,
+            tls_ca,
+        }
+    }
+
     async fn client(&self) -> anyhow::Result<Client> {
         let mut endpoint = Endpoint::from_shared(self.master.clone())
             .with_context(|| format!("bad --master URL `{}`", self.master))?
@@ -129,6 +138,16 @@ fn print_progress(p: &v1::Progress) {
 }
 
 async fn watch_until_done(client: &mut Client, experiment_id: String) -> anyhow::Result<()> {
+    wait_done(client, experiment_id, true).await.map(drop)
+}
+
+/// Follows an experiment to its end (printing every update if `verbose`); its last
+/// progress, or an error unless it ended `done`.
+async fn wait_done(
+    client: &mut Client,
+    experiment_id: String,
+    verbose: bool,
+) -> anyhow::Result<v1::Progress> {
     let mut stream = client
         .watch(v1::ExperimentRef { experiment_id })
         .await
@@ -136,14 +155,98 @@ async fn watch_until_done(client: &mut Client, experiment_id: String) -> anyhow:
         .into_inner();
     let mut last = None;
     while let Some(progress) = stream.message().await.map_err(status_error)? {
-        print_progress(&progress);
+        if verbose {
+            print_progress(&progress);
+        }
         last = Some(progress);
     }
-    match last.map(|p| p.state) {
-        Some(s) if s == v1::ExperimentState::Done as i32 => Ok(()),
-        Some(s) => bail!("experiment ended {}", state_name(s)),
+    match last {
+        Some(p) if p.state == v1::ExperimentState::Done as i32 => Ok(p),
+        Some(p) => bail!(
+            "experiment {} ended {}",
+            p.experiment_id,
+            state_name(p.state)
+        ),
         None => bail!("the master closed the watch without any progress"),
     }
+}
+
+/// What [`sweep_on_master`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RemoteTally {
+    /// Runs submitted now.
+    pub submitted: usize,
+    /// Runs the master had already finished (same spec), left as they are.
+    pub skipped: usize,
+    /// Runs the master was already running (same spec), waited for.
+    pub joined: usize,
+}
+
+/// Runs every spec of a sweep on a serving master: all are submitted at once (the master
+/// runs them side by side on its workers), then each is followed to its end. A spec the
+/// master already ran to the end, or is running, is not submitted again.
+pub fn sweep_on_master(
+    connection: &Connection,
+    specs: &[poms_master::config::ExperimentSpec],
+) -> anyhow::Result<RemoteTally> {
+    runtime()?.block_on(async {
+        let mut client = connection.client().await?;
+        let known = client
+            .list(v1::ListRequest {})
+            .await
+            .map_err(status_error)?
+            .into_inner()
+            .experiments;
+        let mut tally = RemoteTally::default();
+        let mut waiting = Vec::new();
+        for spec in specs {
+            let spec_toml = toml::to_string(spec)?;
+            let label = format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed);
+            let same = known.iter().find(|p| {
+                p.spec_toml == spec_toml
+                    && (p.state == v1::ExperimentState::Done as i32
+                        || p.state == v1::ExperimentState::Running as i32)
+            });
+            match same {
+                Some(p) if p.state == v1::ExperimentState::Done as i32 => {
+                    println!(
+                        "{label}: done on the master as {}, skipped",
+                        p.experiment_id
+                    );
+                    tally.skipped += 1;
+                }
+                Some(p) => {
+                    println!(
+                        "{label}: already running on the master as {}",
+                        p.experiment_id
+                    );
+                    waiting.push(p.experiment_id.clone());
+                    tally.joined += 1;
+                }
+                None => {
+                    let id = client
+                        .submit(v1::SubmitRequest { spec_toml })
+                        .await
+                        .map_err(status_error)?
+                        .into_inner()
+                        .experiment_id;
+                    println!("{label}: submitted as {id}");
+                    waiting.push(id);
+                    tally.submitted += 1;
+                }
+            }
+        }
+        for id in waiting {
+            let last = wait_done(&mut client, id, false).await?;
+            println!(
+                "{}: done, coverage {:.2}%, results in {} (on the master)",
+                last.experiment_id,
+                100.0 * last.coverage,
+                last.results_dir
+            );
+        }
+        Ok(tally)
+    })
 }
 
 pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {

@@ -1,6 +1,7 @@
 //! `poms-master sweep`: a grid of experiments (algorithms × seeds on one env), run one after
 //! the other in this process through the same code path as `run`, one folder each:
-//! `OUT/ENV-ALGO-seedS/`.
+//! `OUT/ENV-ALGO-seedS/`; or, with `--master`, submitted all at once to a serving master
+//! (see [`super::client::sweep_on_master`]), which skips specs it already finished.
 //!
 //! Resumable: a folder that already holds a finished run of the same spec (a
 //! `coverage.csv` whose last row reaches the budget and an archive export that reads back
@@ -37,9 +38,20 @@ pub struct SweepArgs {
     /// Total evaluation budget of every run, initial population included.
     #[arg(long, default_value_t = 1_000_000)]
     evals: u64,
-    /// Folder of the sweep; each run goes to OUT/ENV-ALGO-seedS/.
+    /// Folder of the sweep; each run goes to OUT/ENV-ALGO-seedS/ (not with --master).
+    #[arg(long, required_unless_present = "master", conflicts_with = "master")]
+    out: Option<PathBuf>,
+    /// Run the grid on this serving master (`poms-master serve`) instead of in this
+    /// process: every run is submitted at once, then followed to its end; the results stay
+    /// in the master's --results folder.
     #[arg(long)]
-    out: PathBuf,
+    master: Option<String>,
+    /// Shared bearer token of --master.
+    #[arg(long, env = "POMS_TOKEN", hide_env_values = true, requires = "master")]
+    token: Option<String>,
+    /// PEM CA certificate to trust for a TLS --master.
+    #[arg(long, requires = "master")]
+    tls_ca: Option<PathBuf>,
     /// Evaluator threads of each run (0 = one per core); runs go one after the other.
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -119,14 +131,42 @@ impl SweepArgs {
         spec.sigma = self.sigma;
         spec
     }
+
+    /// Every (algorithm, seed) spec, algorithm-major, each validated before anything runs.
+    fn plan(&self) -> anyhow::Result<Vec<ExperimentSpec>> {
+        let mut plan = Vec::new();
+        for &algo in &self.algos {
+            for &seed in &self.seeds.0 {
+                let spec = self.spec(algo, seed);
+                spec.validate()?;
+                plan.push(spec);
+            }
+        }
+        Ok(plan)
+    }
 }
 
 pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
+    let Some(out) = &args.out else {
+        let master = args.master.clone().unwrap_or_default();
+        let specs = args.plan()?;
+        let connection =
+            super::client::Connection::new(master.clone(), args.token.clone(), args.tls_ca.clone());
+        let tally = super::client::sweep_on_master(&connection, &specs)?;
+        println!(
+            "sweep done on {master}: {} runs ({} submitted, {} already running, {} already done)",
+            specs.len(),
+            tally.submitted,
+            tally.joined,
+            tally.skipped
+        );
+        return Ok(());
+    };
     let tally = run_sweep(&args)?;
     println!(
         "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch)",
         tally.ran + tally.skipped + tally.rerun + tally.resumed,
-        args.out.display(),
+        out.display(),
         tally.ran,
         tally.skipped,
         tally.resumed,
@@ -137,18 +177,17 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
 
 /// Runs every (algorithm, seed) of `args` that is not finished yet.
 pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
-    // Check every spec before the first run starts.
-    let mut plan = Vec::new();
-    for &algo in &args.algos {
-        for &seed in &args.seeds.0 {
-            let spec = args.spec(algo, seed);
-            spec.validate()?;
-            let dir = args
-                .out
-                .join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
-            plan.push((spec, dir));
-        }
-    }
+    let Some(out) = &args.out else {
+        bail!("--out is required to run a sweep in this process");
+    };
+    let plan: Vec<(ExperimentSpec, PathBuf)> = args
+        .plan()?
+        .into_iter()
+        .map(|spec| {
+            let dir = out.join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
+            (spec, dir)
+        })
+        .collect();
     let total = plan.len();
     let mut tally = Tally::default();
     for (index, (spec, dir)) in plan.into_iter().enumerate() {

@@ -239,6 +239,7 @@ impl Registry {
             budget: spec.evals,
             evaluations,
             results_dir: dir.display().to_string(),
+            spec_toml: toml::to_string(&spec).unwrap_or_default(),
             ..Default::default()
         };
         let entry = Arc::new(Entry {
