@@ -1,6 +1,6 @@
 //! `sweep --master`: a grid submitted to a serving master runs side by side on its workers,
 //! each run ends with the files an embedded run of its spec writes, and a second sweep of
-//! the same grid submits nothing.
+//! the same grid submits nothing, also after the master restarted.
 
 use poms_tests::{Server, assert_same_results, master, temp_dir};
 
@@ -44,6 +44,27 @@ fn a_sweep_on_a_master_runs_every_spec_once() {
     assert!(
         stdout.contains("4 runs (0 submitted, 0 already running, 4 already done)"),
         "{stdout}"
+    );
+
+    // A master started again on the same results folder knows what the last one finished.
+    let (stopped, _) = server.process.terminate();
+    assert!(stopped, "the master stops on SIGTERM");
+    let server = Server::start(&dir, "127.0.0.1:0", &[]);
+    let mut args = vec!["sweep", "--master", &server.url];
+    args.extend(GRID);
+    let third = master(&args);
+    let stdout = String::from_utf8_lossy(&third.stdout);
+    assert!(
+        stdout.contains("4 runs (0 submitted, 0 already running, 4 already done)"),
+        "after a restart: {stdout}"
+    );
+    let listed = master(&["list", "--master", &server.url]);
+    assert_eq!(
+        String::from_utf8_lossy(&listed.stdout)
+            .lines()
+            .filter(|l| l.contains(" done "))
+            .count(),
+        4
     );
 
     // Each run is the embedded run of its spec.

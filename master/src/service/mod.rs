@@ -108,6 +108,7 @@ pub async fn serve_with_dispatcher(
         config.results_root.clone(),
         config.limits,
     ));
+    let finished = registry.register_finished();
     if config.resume {
         let (resumed, failed) = registry.resume_interrupted();
         if !resumed.is_empty() || !failed.is_empty() {
@@ -119,13 +120,29 @@ pub async fn serve_with_dispatcher(
             );
         }
     }
+    if finished > 0 {
+        tracing::info!(
+            finished,
+            "finished experiments under {}",
+            config.results_root.display()
+        );
+    }
     let guard = RequireToken::new(config.token.as_deref());
     let check = move |request| guard.check(request);
 
-    let workers =
-        v1::workers_server::WorkersServer::new(WorkersApi::new(dispatcher, config.heartbeats))
-            .max_decoding_message_size(config.max_message_bytes)
-            .max_encoding_message_size(config.max_message_bytes);
+    // Ends the worker streams when the shutdown signal comes, so the server can drain.
+    let (stop_workers, stopping) = tokio::sync::watch::channel(false);
+    let shutdown = async move {
+        shutdown.await;
+        let _ = stop_workers.send(true);
+    };
+    let workers = v1::workers_server::WorkersServer::new(WorkersApi::new(
+        dispatcher,
+        config.heartbeats,
+        stopping,
+    ))
+    .max_decoding_message_size(config.max_message_bytes)
+    .max_encoding_message_size(config.max_message_bytes);
     let experiments = v1::experiments_server::ExperimentsServer::new(ExperimentsApi::new(registry))
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);

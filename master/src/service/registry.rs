@@ -79,17 +79,46 @@ impl Entry {
         self.cancelled.store(true, Ordering::SeqCst);
     }
 
-    /// The archive as of the last loop boundary (the final one once the run ended).
+    /// The archive as of the last loop boundary (the final one once the run ended; read
+    /// from the archive export for an experiment a previous master process finished).
     pub fn archive(&self) -> Option<Arc<GridArchive>> {
-        self.snapshot
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
+        let mut snapshot = self.snapshot.lock().unwrap_or_else(|p| p.into_inner());
+        if snapshot.is_none() && is_terminal(self.progress().state) {
+            *snapshot = load_export(&self.dir, &self.spec).map(Arc::new);
+        }
+        snapshot.clone()
     }
 
     fn set_snapshot(&self, archive: &GridArchive) {
         *self.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(archive.clone()));
     }
+}
+
+/// The archive export of a finished run in `dir`, as an archive.
+fn load_export(dir: &std::path::Path, spec: &ExperimentSpec) -> Option<GridArchive> {
+    let env = spec.env.spec();
+    let elites = crate::output::read_archive(&ArchiveFiles::in_dir(dir), env.param_count()).ok()?;
+    let mut archive = GridArchive::new(env.grid);
+    for (cell, elite) in elites {
+        archive.place(cell, elite)?;
+    }
+    Some(archive)
+}
+
+/// The progress of a finished run in `dir`: the last row of its `coverage.csv`.
+fn finished_progress(dir: &std::path::Path, spec: &ExperimentSpec) -> Option<v1::Progress> {
+    let text = std::fs::read_to_string(dir.join("coverage.csv")).ok()?;
+    let last: Vec<&str> = text.lines().last()?.split(',').collect();
+    let number = |i: usize| last.get(i).and_then(|v| v.parse::<f64>().ok());
+    let evaluations = number(0)? as u64;
+    (evaluations >= spec.evals).then(|| v1::Progress {
+        state: v1::ExperimentState::Done as i32,
+        evaluations,
+        r#loop: number(1).map_or(0, |v| v as u64),
+        filled: number(3).map_or(0, |v| v as u64),
+        coverage: number(4).unwrap_or(0.0),
+        ..Default::default()
+    })
 }
 
 /// Whether a progress state is final.
@@ -171,6 +200,55 @@ impl Registry {
         );
         tracing::info!(experiment = %entry.id, "experiment submitted");
         Ok(entry)
+    }
+
+    /// Lists the experiments that earlier master processes finished under the results root
+    /// (folders with a spec, a complete `coverage.csv` and an archive export), as `done`
+    /// under their folder's name, so `list`, `status`, `GetArchive` and `sweep --master`
+    /// see them. Returns how many.
+    pub fn register_finished(&self) -> usize {
+        let Ok(entries) = std::fs::read_dir(&self.results_root) else {
+            return 0;
+        };
+        let mut folders: Vec<PathBuf> = entries
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| ArchiveFiles::in_dir(p).csv.exists())
+            .collect();
+        folders.sort();
+        let mut experiments = self.lock();
+        let mut count = 0;
+        for dir in folders {
+            let Some(id) = dir.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+                continue;
+            };
+            let spec: Option<ExperimentSpec> = std::fs::read_to_string(dir.join("spec.toml"))
+                .ok()
+                .and_then(|text| toml::from_str(&text).ok());
+            let Some(spec) = spec else { continue };
+            let Some(mut progress) = finished_progress(&dir, &spec) else {
+                continue;
+            };
+            if experiments.iter().any(|e| e.id == id) {
+                continue;
+            }
+            progress.experiment_id = id.clone();
+            progress.env = spec.env.to_string();
+            progress.algo = spec.algo.to_string();
+            progress.budget = spec.evals;
+            progress.results_dir = dir.display().to_string();
+            progress.spec_toml = toml::to_string(&spec).unwrap_or_default();
+            experiments.push(Arc::new(Entry {
+                id,
+                spec,
+                dir,
+                progress: watch::Sender::new(progress),
+                cancelled: Arc::new(AtomicBool::new(false)),
+                snapshot: Mutex::new(None),
+            }));
+            count += 1;
+        }
+        count
     }
 
     /// Resumes every interrupted experiment under the results root: folders with a

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use poms_proto::v1::{self, master_message, worker_message};
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio::time::{Instant, interval, timeout};
 use tokio_stream::Stream;
 use tokio_stream::StreamExt;
@@ -28,14 +28,21 @@ pub struct Heartbeats {
 pub struct WorkersApi {
     dispatcher: Arc<Dispatcher>,
     heartbeats: Heartbeats,
+    stopping: watch::Receiver<bool>,
 }
 
 impl WorkersApi {
-    /// Bridges worker streams to `dispatcher`.
-    pub fn new(dispatcher: Arc<Dispatcher>, heartbeats: Heartbeats) -> Self {
+    /// Bridges worker streams to `dispatcher`; every stream ends once `stopping` turns
+    /// true, so a graceful shutdown does not wait on workers that never hang up.
+    pub fn new(
+        dispatcher: Arc<Dispatcher>,
+        heartbeats: Heartbeats,
+        stopping: watch::Receiver<bool>,
+    ) -> Self {
         Self {
             dispatcher,
             heartbeats,
+            stopping,
         }
     }
 }
@@ -85,6 +92,7 @@ impl v1::workers_server::Workers for WorkersApi {
         tracing::info!(worker = %hello.worker_id, threads = hello.threads, "worker joined");
         let dispatcher = Arc::clone(&self.dispatcher);
         let heartbeats = self.heartbeats;
+        let mut stopping = self.stopping.clone();
         tokio::spawn(async move {
             let mut ticks = interval(heartbeats.interval);
             let mut last_heard = Instant::now();
@@ -111,6 +119,9 @@ impl v1::workers_server::Workers for WorkersApi {
                         Ok(None) => break "stream closed".to_owned(),
                         Err(status) => break format!("stream failed: {status}"),
                     },
+                    _ = stopping.wait_for(|stop| *stop) => {
+                        break "the master is shutting down".to_owned();
+                    }
                     _ = ticks.tick() => {
                         if last_heard.elapsed() > heartbeats.timeout {
                             break format!("silent for {:?}", heartbeats.timeout);
