@@ -161,13 +161,16 @@ pub fn run_into_with(
 /// An interrupted run, read back from its results folder, ready to go on.
 #[derive(Debug)]
 pub struct Interrupted {
-    /// The experiment as it stood at its last checkpoint.
+    /// The experiment as it stood at its last checkpoint (fresh without one).
     pub experiment: Experiment,
-    checkpoint: v1::Checkpoint,
+    /// `None` when the run stopped before its first checkpoint: it starts over, which ends
+    /// in the same files since a run is a pure function of its spec.
+    checkpoint: Option<v1::Checkpoint>,
 }
 
 impl Interrupted {
-    /// Reads `dir/spec.toml` and `dir/checkpoint.pb` and restores the experiment.
+    /// Reads `dir/spec.toml` and `dir/checkpoint.pb` and restores the experiment; without
+    /// a checkpoint (stopped during the initial population) it starts from the beginning.
     pub fn load(dir: &Path) -> Result<Self, ResultsError> {
         if ArchiveFiles::in_dir(dir).csv.exists() {
             return Err(ResultsError::Finished(dir.to_owned()));
@@ -178,7 +181,16 @@ impl Interrupted {
             path: spec_path.clone(),
             problem: e.to_string(),
         })?;
-        let checkpoint = checkpoint::read(dir)?;
+        let checkpoint = match checkpoint::read(dir) {
+            Ok(checkpoint) => checkpoint,
+            Err(CheckpointError::Missing(_)) => {
+                return Ok(Self {
+                    experiment: Experiment::new(spec).map_err(DriverError::from)?,
+                    checkpoint: None,
+                });
+            }
+            Err(error) => return Err(error.into()),
+        };
         if checkpoint.spec_toml != spec_text {
             return Err(ResultsError::Spec {
                 path: spec_path,
@@ -190,8 +202,13 @@ impl Interrupted {
         let experiment = Experiment::restore(spec, &checkpoint)?;
         Ok(Self {
             experiment,
-            checkpoint,
+            checkpoint: Some(checkpoint),
         })
+    }
+
+    /// Whether there was no checkpoint, so the run starts over.
+    pub fn starts_over(&self) -> bool {
+        self.checkpoint.is_none()
     }
 
     /// The folder's spec.
@@ -209,7 +226,21 @@ pub fn resume_into(
     dir: &Path,
     observer: &mut dyn Observer,
 ) -> Result<(), ResultsError> {
-    let position = interrupted.checkpoint.log.unwrap_or_default();
+    let Some(saved) = &interrupted.checkpoint else {
+        // Stopped before its first checkpoint: run it again, with the log options it had.
+        let options = LogOptions {
+            all_params: crate::log::read_spec_record(&dir.join(LOG_FILE))
+                .is_some_and(|r| r.all_params),
+        };
+        return run_into_with(
+            &mut interrupted.experiment,
+            evaluator,
+            dir,
+            observer,
+            options,
+        );
+    };
+    let position = saved.log.unwrap_or_default();
     let coverage_path = dir.join(COVERAGE_FILE);
     let coverage =
         CoverageCsv::resume(&coverage_path, position.coverage_rows).map_err(io(&coverage_path))?;
@@ -218,7 +249,7 @@ pub fn resume_into(
         interrupted.experiment.spec(),
         &position,
     )?;
-    let spec_text = interrupted.checkpoint.spec_toml.clone();
+    let spec_text = saved.spec_toml.clone();
     drive(
         &mut interrupted.experiment,
         evaluator,

@@ -129,12 +129,19 @@ pub fn resume(dir: &Path, threads: usize) -> anyhow::Result<Finished> {
         env = %spec.env, algo = %spec.algo, evals = spec.evals, seed = spec.seed,
         from = done, threads = pool.threads(), out = %dir.display(), "resuming experiment"
     );
-    println!(
-        "resuming {} at {done} of {} evaluations (loop {})",
-        dir.display(),
-        spec.evals,
-        interrupted.experiment.loop_index()
-    );
+    if interrupted.starts_over() {
+        println!(
+            "resuming {}: it stopped before its first checkpoint, so it starts over (to the same result)",
+            dir.display()
+        );
+    } else {
+        println!(
+            "resuming {} at {done} of {} evaluations (loop {})",
+            dir.display(),
+            spec.evals,
+            interrupted.experiment.loop_index()
+        );
+    }
     let mut progress = Progress::starting_at(spec.evals, done);
     let started = Instant::now();
     let outcome = results::resume_into(&mut interrupted, &mut pool, dir, &mut progress);

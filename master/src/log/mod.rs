@@ -17,7 +17,8 @@ pub mod replay;
 mod writer;
 
 pub use reader::{
-    LogContents, LogMessage, ReadEnd, read_log, read_log_file, stream_log, stream_log_file,
+    LogContents, LogMessage, ReadEnd, read_log, read_log_file, read_spec_record, stream_log,
+    stream_log_file,
 };
 pub use replay::{ReplayError, ReplayOptions, ReplayReport, replay};
 pub use writer::{LOG_FILE, LogOptions, LogWriter, refit_record};

@@ -89,6 +89,20 @@ pub fn read_log(bytes: &[u8]) -> Result<LogContents, LogError> {
     Ok(contents)
 }
 
+/// The spec record that opens the log at `path`, if the file holds one.
+pub fn read_spec_record(path: &Path) -> Option<v1::ExperimentSpecRecord> {
+    let mut found = None;
+    // The spec is the first message: stop reading as soon as it is in hand.
+    let _ = stream_log_file(path, |message| match message {
+        LogMessage::Spec(spec) => {
+            found = Some(spec);
+            Err(LogError::NotPomsLog("(stop: spec found)".into()))
+        }
+        _ => Ok(()),
+    });
+    found
+}
+
 /// Opens the log at `path` and streams it (see [`stream_log`]).
 pub fn stream_log_file<E: From<LogError>>(
     path: &Path,

@@ -11,12 +11,14 @@ use tokio::sync::watch;
 use super::dispatcher::Dispatcher;
 use super::remote_pool::RemotePool;
 use crate::archive::{GridArchive, Insertion};
-use crate::checkpoint;
 use crate::config::{ExperimentSpec, SpecError};
 use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use crate::operators::Candidate;
 use crate::output::ArchiveFiles;
 use crate::results::{self, Interrupted, ResultsError};
+
+/// File a cancelled experiment leaves in its folder, so a restarted master leaves it be.
+pub const CANCELLED_MARKER: &str = "CANCELLED";
 
 /// What an experiment thread starts from.
 enum Start {
@@ -251,8 +253,9 @@ impl Registry {
         count
     }
 
-    /// Resumes every interrupted experiment under the results root: folders with a
-    /// checkpoint and no archive export, left by a master that was killed or stopped.
+    /// Resumes every interrupted experiment under the results root: folders with a spec,
+    /// no archive export and no cancellation mark, left by a master that was killed or
+    /// stopped (from their checkpoint; from the start if they had none yet).
     /// Each keeps its id (its folder's name). Returns the ids resumed and, for folders
     /// that could not be, why.
     pub fn resume_interrupted(&self) -> (Vec<String>, Vec<(PathBuf, ResultsError)>) {
@@ -262,7 +265,9 @@ impl Registry {
                     .filter_map(Result::ok)
                     .map(|e| e.path())
                     .filter(|p| {
-                        checkpoint::path_in(p).exists() && !ArchiveFiles::in_dir(p).csv.exists()
+                        p.join("spec.toml").exists()
+                            && !ArchiveFiles::in_dir(p).csv.exists()
+                            && !p.join(CANCELLED_MARKER).exists()
                     })
                     .collect()
             })
@@ -380,8 +385,8 @@ fn run_experiment(entry: &Entry, start: Start, mut pool: RemotePool) {
     };
     if outcome.is_err() && entry.cancelled.load(Ordering::SeqCst) {
         // A cancelled experiment is not resumed when the master restarts.
-        if let Err(error) = checkpoint::remove(&entry.dir) {
-            tracing::warn!(experiment = %entry.id, "removing the checkpoint: {error}");
+        if let Err(error) = std::fs::write(entry.dir.join(CANCELLED_MARKER), b"cancelled\n") {
+            tracing::warn!(experiment = %entry.id, "marking the folder cancelled: {error}");
         }
     }
     entry.set_snapshot(experiment.archive());
