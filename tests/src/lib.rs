@@ -284,6 +284,18 @@ impl Server {
         }
     }
 
+    /// Starts `count` workers `w0`, `w1`, … for this master and waits until each is
+    /// connected.
+    pub fn connected_workers(&self, dir: &Path, count: usize) -> Vec<Process> {
+        let mut workers: Vec<Process> = (0..count)
+            .map(|i| self.worker(dir, &format!("w{i}"), &[]))
+            .collect();
+        for worker in &mut workers {
+            worker.wait_for_line("connected to");
+        }
+        workers
+    }
+
     /// Starts a worker for this master (`--threads 1`) and returns it (not yet waited on).
     pub fn worker(&self, dir: &Path, name: &str, extra: &[&str]) -> Process {
         start_worker(dir, &self.url, name, extra)

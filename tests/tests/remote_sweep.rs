@@ -23,12 +23,7 @@ const GRID: [&str; 12] = [
 fn a_sweep_on_a_master_runs_every_spec_once() {
     let dir = temp_dir("remote-sweep");
     let server = Server::start(&dir, "127.0.0.1:0", &[]);
-    let mut workers: Vec<_> = (0..2)
-        .map(|i| server.worker(&dir, &format!("w{i}"), &[]))
-        .collect();
-    for worker in &mut workers {
-        worker.wait_for_line("connected to");
-    }
+    let workers = server.connected_workers(&dir, 2);
     let mut args = vec!["sweep", "--master", &server.url];
     args.extend(GRID);
     let first = master(&args);

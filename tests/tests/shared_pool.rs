@@ -6,12 +6,8 @@ use poms_tests::{Server, submit, temp_dir, watch};
 fn two_experiments_share_two_workers() {
     let dir = temp_dir("shared-pool");
     let server = Server::start(&dir, "127.0.0.1:0", &[]);
-    let mut workers: Vec<_> = (0..2)
-        .map(|i| server.worker(&dir, &format!("w{i}"), &[]))
-        .collect();
-    for worker in &mut workers {
-        worker.wait_for_line("connected to");
-    }
+    // Kept alive (killed on drop) until the end of the test.
+    let _workers = server.connected_workers(&dir, 2);
     let first = submit(&server.url, "1200", "1", &[]);
     let second = submit(&server.url, "1200", "2", &[]);
     assert_ne!(first, second);

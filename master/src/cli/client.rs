@@ -171,6 +171,16 @@ async fn wait_done(
     }
 }
 
+/// Submits one spec; the experiment's id.
+async fn submit_spec(client: &mut Client, spec_toml: String) -> anyhow::Result<String> {
+    Ok(client
+        .submit(v1::SubmitRequest { spec_toml })
+        .await
+        .map_err(status_error)?
+        .into_inner()
+        .experiment_id)
+}
+
 /// What [`sweep_on_master`] did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RemoteTally {
@@ -224,12 +234,7 @@ pub fn sweep_on_master(
                     tally.joined += 1;
                 }
                 None => {
-                    let id = client
-                        .submit(v1::SubmitRequest { spec_toml })
-                        .await
-                        .map_err(status_error)?
-                        .into_inner()
-                        .experiment_id;
+                    let id = submit_spec(&mut client, spec_toml).await?;
                     println!("{label}: submitted as {id}");
                     waiting.push(id);
                     tally.submitted += 1;
@@ -262,12 +267,7 @@ pub fn submit(args: SubmitArgs) -> anyhow::Result<()> {
     };
     runtime()?.block_on(async {
         let mut client = args.connection.client().await?;
-        let id = client
-            .submit(v1::SubmitRequest { spec_toml })
-            .await
-            .map_err(status_error)?
-            .into_inner()
-            .experiment_id;
+        let id = submit_spec(&mut client, spec_toml).await?;
         println!("{id}");
         if args.watch {
             watch_until_done(&mut client, id).await?;
