@@ -44,6 +44,12 @@ pub enum ResultsError {
     /// Resuming was asked of a run that already finished.
     #[error("{0} holds a finished run (its archive export is written); there is nothing to resume")]
     Finished(PathBuf),
+    /// Another process is running an experiment in the folder.
+    #[error(
+        "{0} is in use by another poms-master (a run, a resume or a served experiment); \
+         wait for it to end or stop it first"
+    )]
+    InUse(PathBuf),
     /// `spec.toml` does not parse or no longer matches the checkpoint.
     #[error("{path}: {problem}")]
     Spec {
@@ -61,7 +67,32 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ResultsError + '_ {
     }
 }
 
-/// Creates `dir`, refusing to mix a new run into an old one unless `overwrite`.
+/// Name of the lock file a running experiment holds in its folder.
+const LOCK_FILE: &str = ".lock";
+
+/// An exclusive lock on a results folder for as long as it lives: two processes never
+/// write one folder (the OS drops the lock when its holder dies, even by SIGKILL).
+#[derive(Debug)]
+pub struct FolderLock(#[allow(dead_code)] std::fs::File);
+
+/// Takes the lock of `dir` (which must exist), or says who has it.
+pub fn lock_dir(dir: &Path) -> Result<FolderLock, ResultsError> {
+    let path = dir.join(LOCK_FILE);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(io(&path))?;
+    match file.try_lock() {
+        Ok(()) => Ok(FolderLock(file)),
+        Err(std::fs::TryLockError::WouldBlock) => Err(ResultsError::InUse(dir.to_owned())),
+        Err(std::fs::TryLockError::Error(source)) => Err(ResultsError::Io { path, source }),
+    }
+}
+
+/// Creates `dir`, refusing to mix a new run into an old one unless `overwrite`, and never
+/// touching a folder another process is running in.
 pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<(), ResultsError> {
     let has_results = dir.join("coverage.csv").exists()
         || dir.join("spec.toml").exists()
@@ -70,6 +101,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<(), ResultsError> {
         return Err(ResultsError::Occupied(dir.to_owned()));
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
+    drop(lock_dir(dir)?);
     // A stale checkpoint must never be resumed into the new run's files.
     checkpoint::remove(dir)?;
     Ok(())
@@ -133,6 +165,18 @@ pub fn run_into(
 
 /// [`run_into`] with a choice of what the log holds.
 pub fn run_into_with(
+    experiment: &mut Experiment,
+    evaluator: &mut dyn Evaluator,
+    dir: &Path,
+    observer: &mut dyn Observer,
+    log_options: LogOptions,
+) -> Result<(), ResultsError> {
+    let _lock = lock_dir(dir)?;
+    start_into(experiment, evaluator, dir, observer, log_options)
+}
+
+/// [`run_into_with`] with the folder's lock already held.
+fn start_into(
     experiment: &mut Experiment,
     evaluator: &mut dyn Evaluator,
     dir: &Path,
@@ -226,13 +270,14 @@ pub fn resume_into(
     dir: &Path,
     observer: &mut dyn Observer,
 ) -> Result<(), ResultsError> {
+    let _lock = lock_dir(dir)?;
     let Some(saved) = &interrupted.checkpoint else {
         // Stopped before its first checkpoint: run it again, with the log options it had.
         let options = LogOptions {
             all_params: crate::log::read_spec_record(&dir.join(LOG_FILE))
                 .is_some_and(|r| r.all_params),
         };
-        return run_into_with(
+        return start_into(
             &mut interrupted.experiment,
             evaluator,
             dir,
