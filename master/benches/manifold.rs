@@ -5,6 +5,8 @@
 //!   Σ_Z, Cholesky, sample, decode; and the analytic Jacobian against burn autodiff.
 //! - `refit`: one AE refit on a 10,000-policy archive of walker-sized parameters (synthetic).
 //! - `schedule`: AE schedules compared on a real 2D-Striker archive (held-out error, time).
+//! - `steps`: decoded latent steps under `paper` and `pinv` Σ_Z against the
+//!   parameter-space step, AE trained on a real 2D-Striker archive.
 //! - `loop`: share of a PoMS loop's wall time spent outside rollouts, paper schedule,
 //!   2 evaluator threads (2D-Striker unless POMS_BENCH_ENV says otherwise).
 //!
@@ -206,6 +208,67 @@ fn schedule() {
     }
 }
 
+/// Decoded step sizes: ‖D(z') − D(E(θ))‖ for z' ~ N(E(θ), Σ_Z) under `paper` and `pinv`,
+/// against the parameter-space step ‖N(0, σ_Θ² I)‖ ≈ σ_Θ √P, on an AE trained (default
+/// schedule) on a real 2D-Striker archive.
+fn steps() {
+    let data = striker_archive(12_000);
+    let p = data[0].len();
+    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1, 0);
+    let settings = spec.manifold_settings();
+    let ae = Autoencoder::new(
+        p,
+        settings.hidden_size,
+        settings.latent_size,
+        &mut stream(1, Stream::Manifold),
+    );
+    let (ae, report) = train(
+        &ae,
+        &data,
+        &settings.train,
+        &mut stream(1, Stream::Manifold),
+    );
+    let sigma = settings.sigma_theta;
+    let parents: Vec<&[f32]> = data.iter().take(300).map(Vec::as_slice).collect();
+    let zs = ae.encode_batch(&parents);
+    let centres = ae.decode_batch(&zs);
+    let mut rng = stream(9, Stream::Operator);
+    let norm = |a: &[f32], b: &[f32]| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let mut line = format!(
+        "steps: AE on {} 2D-Striker elites (held-out {:.2}), σ_Θ = {sigma}, P = {p}, M = {}: parameter-space step σ_Θ√P = {:.3}",
+        data.len(),
+        report.test_loss,
+        settings.latent_size,
+        sigma * (p as f64).sqrt()
+    );
+    for mode in [LatentCovariance::Paper, LatentCovariance::Pinv] {
+        let moved: Vec<Vec<f64>> = zs
+            .iter()
+            .map(|z| sample_latent(&ae, z, sigma, mode, &mut rng).unwrap_or_else(|| z.clone()))
+            .collect();
+        let children = ae.decode_batch(&moved);
+        let mut norms: Vec<f64> = children
+            .iter()
+            .zip(&centres)
+            .map(|(c, d)| norm(c, d))
+            .collect();
+        norms.sort_by(f64::total_cmp);
+        line.push_str(&format!(
+            "; {mode}: decoded step median {:.3} (10%: {:.3}, 90%: {:.3})",
+            norms[norms.len() / 2],
+            norms[norms.len() / 10],
+            norms[norms.len() * 9 / 10]
+        ));
+    }
+    println!("{line}");
+}
+
 struct Timed<E> {
     inner: E,
     seconds: f64,
@@ -301,5 +364,8 @@ fn main() {
     }
     if want("loop") {
         poms_loop_share();
+    }
+    if want("steps") {
+        steps();
     }
 }
