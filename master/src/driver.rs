@@ -222,9 +222,10 @@ impl Experiment {
         experiment.manifold_rng = codec::rng_from_wire(saved.manifold_rng.as_ref(), "manifold")?;
         let params = experiment.env.param_count();
         codec::elites_from_wire(&mut experiment.archive, &saved.elites, params)?;
+        let empty = v1::OperatorState::default();
         experiment
             .operator
-            .restore_state(&saved.operator.clone().unwrap_or_default())?;
+            .restore_state(saved.operator.as_ref().unwrap_or(&empty))?;
         Ok(experiment)
     }
 

@@ -332,14 +332,17 @@ pub fn small_spec(evals: &str, seed: &str) -> Vec<String> {
     .collect()
 }
 
+/// The plain files every finished run leaves in its results folder.
+pub const RUN_FILES: [&str; 4] = [
+    "coverage.csv",
+    "archive.csv",
+    "archive_params.f32",
+    "spec.toml",
+];
+
 /// Asserts two results folders hold byte-identical run outputs.
 pub fn assert_same_results(a: &Path, b: &Path) {
-    for file in [
-        "coverage.csv",
-        "archive.csv",
-        "archive_params.f32",
-        "spec.toml",
-    ] {
+    for file in RUN_FILES {
         let left = std::fs::read(a.join(file))
             .unwrap_or_else(|e| panic!("{}: {e}", a.join(file).display()));
         let right = std::fs::read(b.join(file))

@@ -236,12 +236,7 @@ fn compose_topology_runs_an_experiment_to_completion() {
 
     // The results folder on the (stand-in) volume is complete.
     let folder = results.join(&id);
-    for file in [
-        "spec.toml",
-        "coverage.csv",
-        "archive.csv",
-        "archive_params.f32",
-    ] {
+    for file in poms_tests::RUN_FILES {
         let len = std::fs::metadata(folder.join(file))
             .unwrap_or_else(|e| panic!("{}: {e}", folder.join(file).display()))
             .len();

@@ -1,7 +1,7 @@
 //! An embedded run is a pure function of its spec: 1 and 2 evaluator threads give
 //! bit-identical results folders.
 
-use poms_tests::{master, temp_dir};
+use poms_tests::{assert_same_results, master, temp_dir};
 
 #[test]
 fn one_and_two_threads_give_identical_files() {
@@ -33,17 +33,8 @@ fn one_and_two_threads_give_identical_files() {
         ]);
         outputs.push(out);
     }
-    for file in [
-        "coverage.csv",
-        "archive.csv",
-        "archive_params.f32",
-        "spec.toml",
-    ] {
-        let a = std::fs::read(outputs[0].join(file)).expect("1-thread file");
-        let b = std::fs::read(outputs[1].join(file)).expect("2-thread file");
-        assert!(!a.is_empty(), "{file} is empty");
-        assert!(a == b, "{file} differs between 1 and 2 threads");
-    }
+    // Every run file non-empty and byte-identical between 1 and 2 threads.
+    assert_same_results(&outputs[0], &outputs[1]);
     let coverage = std::fs::read_to_string(outputs[0].join("coverage.csv")).expect("csv");
     assert_eq!(
         coverage.lines().count(),

@@ -29,6 +29,22 @@ pub struct Connection {
 
 type Client = ExperimentsClient<InterceptedService<Channel, BearerToken>>;
 
+/// A channel to the master at `master`, trusting the PEM CA `tls_ca` for TLS if given.
+pub async fn connect(master: &str, tls_ca: Option<&std::path::Path>) -> anyhow::Result<Channel> {
+    let mut endpoint = Endpoint::from_shared(master.to_owned())
+        .with_context(|| format!("bad --master URL `{master}`"))?
+        .connect_timeout(Duration::from_secs(10));
+    if let Some(ca) = tls_ca {
+        let pem = std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
+        endpoint = endpoint
+            .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
+    }
+    endpoint
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach the master at {master}"))
+}
+
 impl Connection {
     /// A connection to `master`.
     pub fn new(master: String, token: Option<String>, tls_ca: Option<PathBuf>) -> Self {
@@ -40,18 +56,7 @@ impl Connection {
     }
 
     async fn client(&self) -> anyhow::Result<Client> {
-        let mut endpoint = Endpoint::from_shared(self.master.clone())
-            .with_context(|| format!("bad --master URL `{}`", self.master))?
-            .connect_timeout(Duration::from_secs(10));
-        if let Some(ca) = &self.tls_ca {
-            let pem = std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
-            endpoint = endpoint
-                .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
-        }
-        let channel = endpoint
-            .connect()
-            .await
-            .with_context(|| format!("cannot reach the master at {}", self.master))?;
+        let channel = connect(&self.master, self.tls_ca.as_deref()).await?;
         let token = BearerToken::new(self.token.as_deref())?;
         Ok(
             ExperimentsClient::with_interceptor(channel, token)

@@ -8,7 +8,6 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use tonic::transport::{Certificate, ClientTlsConfig, Endpoint};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
@@ -58,17 +57,7 @@ pub fn health(args: HealthArgs) -> anyhow::Result<()> {
 }
 
 async fn check(args: &HealthArgs) -> anyhow::Result<ServingStatus> {
-    let mut endpoint = Endpoint::from_shared(args.master.clone())
-        .with_context(|| format!("bad --master URL `{}`", args.master))?;
-    if let Some(ca) = &args.tls_ca {
-        let pem = std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
-        endpoint = endpoint
-            .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))?;
-    }
-    let channel = endpoint
-        .connect()
-        .await
-        .with_context(|| format!("cannot reach the master at {}", args.master))?;
+    let channel = super::client::connect(&args.master, args.tls_ca.as_deref()).await?;
     let response = HealthClient::new(channel)
         .check(HealthCheckRequest {
             service: args.service.clone(),

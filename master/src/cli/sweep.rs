@@ -239,26 +239,26 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
 /// A finished run must be of the spec the sweep asks for; anything else is not ours to
 /// skip or to overwrite.
 fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
-    let path = dir.join("spec.toml");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let theirs: Result<ExperimentSpec, _> = toml::from_str(&text);
-    match theirs {
-        Ok(theirs) if theirs == *spec => Ok(()),
-        _ => bail!(
+    if !holds_spec(dir, spec) {
+        bail!(
             "{} holds a finished run of a different spec; remove it or choose another --out",
             dir.display()
-        ),
+        );
     }
+    Ok(())
+}
+
+/// Whether `dir/spec.toml` reads as `spec`.
+fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
+    std::fs::read_to_string(dir.join("spec.toml"))
+        .ok()
+        .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
+        .is_some_and(|theirs| theirs == *spec)
 }
 
 /// Whether `dir` holds a checkpoint of an interrupted run of `spec`.
 fn has_checkpoint_of(dir: &Path, spec: &ExperimentSpec) -> bool {
-    poms_master::checkpoint::path_in(dir).exists()
-        && std::fs::read_to_string(dir.join("spec.toml"))
-            .ok()
-            .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
-            .is_some_and(|theirs| theirs == *spec)
+    poms_master::checkpoint::path_in(dir).exists() && holds_spec(dir, spec)
 }
 
 /// Removes the files of a partial run so that nothing stale survives the re-run.

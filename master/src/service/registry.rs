@@ -15,6 +15,7 @@ use crate::config::{ExperimentSpec, SpecError};
 use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use crate::operators::Candidate;
 use crate::output::ArchiveFiles;
+use crate::report::runs::{CoverageRow, read_coverage};
 use crate::results::{self, Interrupted, ResultsError};
 
 /// File a cancelled experiment leaves in its folder, so a restarted master leaves it be.
@@ -66,6 +67,35 @@ pub struct Entry {
 }
 
 impl Entry {
+    /// An experiment of `spec` in `dir`, in `state`, with `evaluations` behind it.
+    fn new(
+        id: String,
+        spec: ExperimentSpec,
+        dir: PathBuf,
+        state: v1::ExperimentState,
+        evaluations: u64,
+    ) -> Self {
+        let progress = v1::Progress {
+            experiment_id: id.clone(),
+            state: state as i32,
+            env: spec.env.to_string(),
+            algo: spec.algo.to_string(),
+            budget: spec.evals,
+            evaluations,
+            results_dir: dir.display().to_string(),
+            spec_toml: toml::to_string(&spec).unwrap_or_default(),
+            ..Default::default()
+        };
+        Self {
+            id,
+            spec,
+            dir,
+            progress: watch::Sender::new(progress),
+            cancelled: Arc::new(AtomicBool::new(false)),
+            snapshot: Mutex::new(None),
+        }
+    }
+
     /// The latest progress.
     pub fn progress(&self) -> v1::Progress {
         self.progress.borrow().clone()
@@ -107,20 +137,16 @@ fn load_export(dir: &std::path::Path, spec: &ExperimentSpec) -> Option<GridArchi
     Some(archive)
 }
 
-/// The progress of a finished run in `dir`: the last row of its `coverage.csv`.
-fn finished_progress(dir: &std::path::Path, spec: &ExperimentSpec) -> Option<v1::Progress> {
-    let text = std::fs::read_to_string(dir.join("coverage.csv")).ok()?;
-    let last: Vec<&str> = text.lines().last()?.split(',').collect();
-    let number = |i: usize| last.get(i).and_then(|v| v.parse::<f64>().ok());
-    let evaluations = number(0)? as u64;
-    (evaluations >= spec.evals).then(|| v1::Progress {
-        state: v1::ExperimentState::Done as i32,
-        evaluations,
-        r#loop: number(1).map_or(0, |v| v as u64),
-        filled: number(3).map_or(0, |v| v as u64),
-        coverage: number(4).unwrap_or(0.0),
-        ..Default::default()
-    })
+/// The final row of a finished run's `coverage.csv` in `dir` (read as `report` reads it),
+/// if it reaches the budget.
+fn finished_row(dir: &std::path::Path, spec: &ExperimentSpec) -> Option<CoverageRow> {
+    let last = *read_coverage(dir).ok()?.last()?;
+    (last.evaluations >= spec.evals).then_some(last)
+}
+
+/// The spec in `dir/spec.toml`, if it reads as one.
+fn spec_in(dir: &std::path::Path) -> Option<ExperimentSpec> {
+    toml::from_str(&std::fs::read_to_string(dir.join("spec.toml")).ok()?).ok()
 }
 
 /// Whether a progress state is final.
@@ -209,48 +235,45 @@ impl Registry {
     /// under their folder's name, so `list`, `status`, `GetArchive` and `sweep --master`
     /// see them. Returns how many.
     pub fn register_finished(&self) -> usize {
-        let Ok(entries) = std::fs::read_dir(&self.results_root) else {
-            return 0;
-        };
-        let mut folders: Vec<PathBuf> = entries
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .filter(|p| ArchiveFiles::in_dir(p).csv.exists())
-            .collect();
-        folders.sort();
         let mut experiments = self.lock();
         let mut count = 0;
-        for dir in folders {
-            let Some(id) = dir.file_name().map(|n| n.to_string_lossy().into_owned()) else {
-                continue;
-            };
-            let spec: Option<ExperimentSpec> = std::fs::read_to_string(dir.join("spec.toml"))
-                .ok()
-                .and_then(|text| toml::from_str(&text).ok());
-            let Some(spec) = spec else { continue };
-            let Some(mut progress) = finished_progress(&dir, &spec) else {
+        for (id, dir) in self.run_folders(|dir| ArchiveFiles::in_dir(dir).csv.exists()) {
+            let Some(spec) = spec_in(&dir) else { continue };
+            let Some(last) = finished_row(&dir, &spec) else {
                 continue;
             };
             if experiments.iter().any(|e| e.id == id) {
                 continue;
             }
-            progress.experiment_id = id.clone();
-            progress.env = spec.env.to_string();
-            progress.algo = spec.algo.to_string();
-            progress.budget = spec.evals;
-            progress.results_dir = dir.display().to_string();
-            progress.spec_toml = toml::to_string(&spec).unwrap_or_default();
-            experiments.push(Arc::new(Entry {
-                id,
-                spec,
-                dir,
-                progress: watch::Sender::new(progress),
-                cancelled: Arc::new(AtomicBool::new(false)),
-                snapshot: Mutex::new(None),
-            }));
+            let entry = Entry::new(id, spec, dir, v1::ExperimentState::Done, last.evaluations);
+            entry.progress.send_modify(|p| {
+                p.filled = last.filled as u64;
+                p.coverage = last.coverage;
+            });
+            experiments.push(Arc::new(entry));
             count += 1;
         }
         count
+    }
+
+    /// The folders under the results root that `keep` accepts, with their names (the
+    /// experiment ids), sorted.
+    fn run_folders(&self, keep: impl Fn(&std::path::Path) -> bool) -> Vec<(String, PathBuf)> {
+        let mut folders: Vec<(String, PathBuf)> = std::fs::read_dir(&self.results_root)
+            .map(|entries| {
+                entries
+                    .filter_map(Result::ok)
+                    .map(|e| e.path())
+                    .filter(|p| keep(p))
+                    .filter_map(|p| {
+                        let id = p.file_name()?.to_string_lossy().into_owned();
+                        Some((id, p))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        folders.sort();
+        folders
     }
 
     /// Resumes every interrupted experiment under the results root: folders with a spec,
@@ -259,25 +282,13 @@ impl Registry {
     /// Each keeps its id (its folder's name). Returns the ids resumed and, for folders
     /// that could not be, why.
     pub fn resume_interrupted(&self) -> (Vec<String>, Vec<(PathBuf, ResultsError)>) {
-        let mut folders: Vec<PathBuf> = std::fs::read_dir(&self.results_root)
-            .map(|entries| {
-                entries
-                    .filter_map(Result::ok)
-                    .map(|e| e.path())
-                    .filter(|p| {
-                        p.join("spec.toml").exists()
-                            && !ArchiveFiles::in_dir(p).csv.exists()
-                            && !p.join(CANCELLED_MARKER).exists()
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        folders.sort();
+        let interrupted = self.run_folders(|p| {
+            p.join("spec.toml").exists()
+                && !ArchiveFiles::in_dir(p).csv.exists()
+                && !p.join(CANCELLED_MARKER).exists()
+        });
         let (mut resumed, mut failed) = (Vec::new(), Vec::new());
-        for dir in folders {
-            let Some(id) = dir.file_name().map(|n| n.to_string_lossy().into_owned()) else {
-                continue;
-            };
+        for (id, dir) in interrupted {
             let mut experiments = self.lock();
             if experiments.iter().any(|e| e.id == id) {
                 continue;
@@ -314,25 +325,13 @@ impl Registry {
             Start::Fresh(e) => (e.spec().clone(), e.evaluations()),
             Start::Resumed(i) => (i.spec().clone(), i.experiment.evaluations()),
         };
-        let progress = v1::Progress {
-            experiment_id: id.clone(),
-            state: v1::ExperimentState::Running as i32,
-            env: spec.env.to_string(),
-            algo: spec.algo.to_string(),
-            budget: spec.evals,
-            evaluations,
-            results_dir: dir.display().to_string(),
-            spec_toml: toml::to_string(&spec).unwrap_or_default(),
-            ..Default::default()
-        };
-        let entry = Arc::new(Entry {
-            id: id.clone(),
+        let entry = Arc::new(Entry::new(
+            id.clone(),
             spec,
             dir,
-            progress: watch::Sender::new(progress),
-            cancelled: Arc::new(AtomicBool::new(false)),
-            snapshot: Mutex::new(None),
-        });
+            v1::ExperimentState::Running,
+            evaluations,
+        ));
         experiments.push(Arc::clone(&entry));
 
         let pool = RemotePool::new(
