@@ -89,17 +89,19 @@ pub fn read_log(bytes: &[u8]) -> Result<LogContents, LogError> {
     Ok(contents)
 }
 
-/// The spec record that opens the log at `path`, if the file holds one.
+/// The spec record that opens the log at `path`, if the file holds one (reading stops
+/// at the first `/spec` message).
 pub fn read_spec_record(path: &Path) -> Option<v1::ExperimentSpecRecord> {
+    let file = File::open(path).ok()?;
     let mut found = None;
-    // The spec is the first message: stop reading as soon as it is in hand.
-    let _ = stream_log_file(path, |message| match message {
-        LogMessage::Spec(spec) => {
-            found = Some(spec);
-            Err(LogError::NotPomsLog("(stop: spec found)".into()))
+    stream_raw::<LogError>(BufReader::new(file), path, |raw| {
+        if raw.topic != topics::SPEC {
+            return Ok(Flow::Continue);
         }
-        _ => Ok(()),
-    });
+        found = v1::ExperimentSpecRecord::decode(raw.data).ok();
+        Ok(Flow::Stop("the spec record was all that was wanted".into()))
+    })
+    .ok()?;
     found
 }
 
