@@ -181,7 +181,7 @@ impl Autoencoder {
 }
 
 /// The plain (no autodiff) ndarray device used for batched inference.
-fn inference_device() -> Device {
+pub(crate) fn inference_device() -> Device {
     #[allow(deprecated)] // the design names burn-ndarray; see DESIGN §10
     Device::ndarray()
 }

@@ -1,17 +1,21 @@
 //! Training the autoencoder with burn (ndarray backend, autodiff).
 //!
-//! burn-ndarray is built without its `multi-threads` feature (the workspace disables
-//! default features), and matrixmultiply without threading, so every reduction runs in
-//! a fixed order on the calling thread: a refit is a pure function of the archive, the
-//! previous weights and the Manifold random stream.
+//! burn computes each minibatch's loss and its gradients; the weights themselves live in
+//! plain vectors (the [`Dense`] layers) and are updated by [`Adam`] (burn's formula in one
+//! fused pass, bit-identical to burn's optimiser); the held-out loss of every epoch runs on
+//! the plain ndarray device, which records no graph. burn-ndarray is built without its
+//! `multi-threads` feature (the workspace disables default features) and matrixmultiply
+//! without threading, so every reduction runs in a fixed order on the calling thread: a
+//! refit is a pure function of the archive, the previous weights and the Manifold random
+//! stream, and the test `a_refit_s_bits_are_pinned` guards its bits.
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::elu;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
 
-use super::autoencoder::{Autoencoder, Dense};
+use super::adam::Adam;
+use super::autoencoder::{Autoencoder, Dense, inference_device};
 use crate::rng::ChaCha8Rng;
 
 /// Training schedule of one refit.
@@ -85,42 +89,50 @@ fn to_linear(layer: &Dense, device: &Device) -> Linear {
     }
 }
 
-fn from_linear(layer: &Linear, shape: &Dense) -> Dense {
-    let weight = layer
-        .weight
-        .val()
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap_or_else(|_| shape.weight.clone());
-    let bias = layer
-        .bias
-        .as_ref()
-        .and_then(|b| b.val().into_data().try_into_vec::<f32>().ok())
-        .unwrap_or_else(|| shape.bias.clone());
-    Dense {
-        inputs: shape.inputs,
-        outputs: shape.outputs,
-        weight,
-        bias,
-    }
-}
-
-fn to_net(ae: &Autoencoder, device: &Device) -> Net {
+/// The network over `layers` (encoder hidden, bottleneck, decoder hidden, output) on
+/// `device`.
+fn net_of(layers: &[Dense; 4], device: &Device) -> Net {
     Net {
-        enc_hidden: to_linear(&ae.enc_hidden, device),
-        enc_latent: to_linear(&ae.enc_latent, device),
-        dec_hidden: to_linear(&ae.dec_hidden, device),
-        dec_out: to_linear(&ae.dec_out, device),
+        enc_hidden: to_linear(&layers[0], device),
+        enc_latent: to_linear(&layers[1], device),
+        dec_hidden: to_linear(&layers[2], device),
+        dec_out: to_linear(&layers[3], device),
     }
 }
 
-fn from_net(net: &Net, like: &Autoencoder) -> Autoencoder {
-    Autoencoder::from_layers(
-        from_linear(&net.enc_hidden, &like.enc_hidden),
-        from_linear(&net.enc_latent, &like.enc_latent),
-        from_linear(&net.dec_hidden, &like.dec_hidden),
-        from_linear(&net.dec_out, &like.dec_out),
-    )
+fn layers_of(ae: &Autoencoder) -> [Dense; 4] {
+    [
+        ae.enc_hidden.clone(),
+        ae.enc_latent.clone(),
+        ae.dec_hidden.clone(),
+        ae.dec_out.clone(),
+    ]
+}
+
+/// The gradient of every weight and bias of `net`, in [`Autoencoder::flat_weights`] order,
+/// taken out of `grads` (taking them, rather than reading, lets burn hand over its buffers
+/// without a copy).
+fn layer_gradients(net: &Net, layers: &[Dense; 4], grads: &mut Gradients) -> Vec<Vec<f32>> {
+    let linears = [&net.enc_hidden, &net.enc_latent, &net.dec_hidden, &net.dec_out];
+    let mut out = Vec::with_capacity(8);
+    for (linear, shape) in linears.into_iter().zip(layers) {
+        // Every parameter takes part in the loss; a missing gradient would be a zero one.
+        let weight = linear
+            .weight
+            .val()
+            .grad_remove(grads)
+            .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
+            .unwrap_or_else(|| vec![0.0; shape.weight.len()]);
+        let bias = linear
+            .bias
+            .as_ref()
+            .and_then(|b| b.val().grad_remove(grads))
+            .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
+            .unwrap_or_else(|| vec![0.0; shape.bias.len()]);
+        out.push(weight);
+        out.push(bias);
+    }
+    out
 }
 
 fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
@@ -184,14 +196,13 @@ pub fn train(
     if train_rows.is_empty() {
         train_rows = test_rows.to_vec();
     }
-    let test = rows_tensor(data, test_rows, &device);
+    // The held-out loss needs no gradients: it runs on the plain device (same kernels, so
+    // the same bits as on the autodiff one, without recording a graph).
+    let plain = inference_device();
+    let test = rows_tensor(data, test_rows, &plain);
 
-    let mut net = to_net(ae, &device);
-    let mut optimiser = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_epsilon(1e-8)
-        .init();
+    let mut layers = layers_of(ae);
+    let mut optimiser = Adam::new(0.9, 0.999, 1e-8);
     let mut curve = Vec::new();
     let mut train_curve = Vec::new();
     let mut epochs = 0;
@@ -199,22 +210,28 @@ pub fn train(
         shuffle(&mut train_rows, rng);
         let mut epoch_loss = 0.0;
         for batch in train_rows.chunks(config.batch_size.max(1)) {
-            let x = rows_tensor(data, batch, &device);
-            let l = loss(&net, x);
+            let net = net_of(&layers, &device);
+            let l = loss(&net, rows_tensor(data, batch, &device));
             epoch_loss += scalar(l.clone().detach()) * batch.len() as f64;
-            let grads = GradientsParams::from_grads(l.backward(), &net);
-            net = optimiser.step(config.learning_rate, net, grads);
+            let gradients = layer_gradients(&net, &layers, &mut l.backward());
+            let mut params: Vec<&mut [f32]> = layers
+                .iter_mut()
+                .flat_map(|Dense { weight, bias, .. }| [&mut weight[..], &mut bias[..]])
+                .collect();
+            let gradients: Vec<&[f32]> = gradients.iter().map(Vec::as_slice).collect();
+            optimiser.step(config.learning_rate, &mut params, &gradients);
         }
         train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
         epochs += 1;
-        curve.push(scalar(loss(&net, test.clone()).detach()));
+        curve.push(scalar(loss(&net_of(&layers, &plain), test.clone())));
         if curve.len() >= config.window.max(2)
             && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope
         {
             break;
         }
     }
-    let trained = from_net(&net, ae);
+    let [enc_hidden, enc_latent, dec_hidden, dec_out] = layers;
+    let trained = Autoencoder::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out);
     let report = TrainReport {
         epochs,
         test_loss: curve.last().copied().unwrap_or(f64::NAN),
@@ -237,7 +254,7 @@ fn shuffle(items: &mut [usize], rng: &mut ChaCha8Rng) {
 /// once; row p of the gradient is ∂D_p/∂z. A reference for tests and benchmarks.
 pub fn autodiff_jacobian(ae: &Autoencoder, z: &[f64]) -> Vec<Vec<f64>> {
     let device = device();
-    let net = to_net(ae, &device);
+    let net = net_of(&layers_of(ae), &device);
     let (m, p) = (z.len(), ae.dec_out.outputs);
     let mut rep = Vec::with_capacity(m * p);
     for _ in 0..p {
@@ -282,6 +299,44 @@ mod tests {
         assert_eq!(auto.len(), 30);
         // f32 autodiff vs f64 analytic.
         assert!(worst < 1e-5, "max |J_analytic - J_autodiff| = {worst}");
+    }
+
+    /// FNV-1a over the bits of every weight.
+    fn weights_fingerprint(ae: &Autoencoder) -> u64 {
+        ae.flat_weights().iter().fold(0xcbf2_9ce4_8422_2325, |h, w| {
+            (h ^ u64::from(w.to_bits())).wrapping_mul(0x0100_0000_01b3)
+        })
+    }
+
+    /// Golden bits of one refit (a partial last minibatch included). Training is part of
+    /// every manifold result in the README: a change to its arithmetic (reduction order,
+    /// optimiser formula, threading) shows here first. If such a change is intended, re-run
+    /// the README's results before updating these numbers.
+    #[test]
+    fn a_refit_s_bits_are_pinned() {
+        let data = manifold_data(300, 7);
+        let ae = Autoencoder::new(60, 32, 3, &mut stream(3, Stream::Manifold));
+        let config = TrainConfig {
+            learning_rate: 1e-3,
+            max_epochs: 25,
+            batch_size: 64,
+            window: 100,
+            stop_slope: 0.0,
+            test_share: 0.3,
+        };
+        let (trained, report) = train(&ae, &data, &config, &mut stream(3, Stream::Manifold));
+        assert_eq!(report.epochs, 25);
+        assert_eq!(
+            (
+                report.test_loss.to_bits(),
+                report.train_curve[24].to_bits(),
+                weights_fingerprint(&trained)
+            ),
+            (0x3ff4_e2a8_6000_0000, 0x3ff4_7f2e_4270_2702, 0xcedb_f68e_299b_52b7),
+            "test loss {}, last train loss {}",
+            report.test_loss,
+            report.train_curve[24]
+        );
     }
 
     #[test]

@@ -1,0 +1,187 @@
+//! Adam, computed exactly as burn's `Adam` computes it, fused into one pass per tensor.
+//!
+//! burn's optimiser runs an update as about ten whole-tensor operations, each allocating a
+//! tensor the size of the parameters: on the AE's 330,000 parameters that was 1.2 ms, 40%
+//! of a training step. Here the same f32 operations run in the same order in one pass
+//! (0.3 ms), so the results are bit-identical to burn's (the test
+//! `matches_burn_adam_to_the_bit` holds this). It runs on the calling thread: splitting it
+//! over two threads was slower on the 2-core VM measured, where waking the second core
+//! costs more than half of the pass.
+
+
+
+/// Adam's hyperparameters and its per-tensor moments.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    beta_1: f32,
+    beta_2: f32,
+    epsilon: f32,
+    /// Steps taken so far.
+    time: i32,
+    /// First and second moments, one pair per parameter tensor (empty before step 1).
+    moments: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+/// The per-step scalars of burn's formula.
+#[derive(Debug, Clone, Copy)]
+struct StepScalars {
+    beta_1: f32,
+    beta_2: f32,
+    one_minus_beta_1: f32,
+    one_minus_beta_2: f32,
+    /// √(1 − β₂ᵗ) / (1 − β₁ᵗ).
+    combined_factor: f32,
+    /// ε √(1 − β₂ᵗ).
+    epsilon: f32,
+    learning_rate: f32,
+    first: bool,
+}
+
+impl Adam {
+    /// A fresh optimiser (no moments yet).
+    pub fn new(beta_1: f32, beta_2: f32, epsilon: f32) -> Self {
+        Self {
+            beta_1,
+            beta_2,
+            epsilon,
+            time: 0,
+            moments: Vec::new(),
+        }
+    }
+
+    /// One update of every tensor in `params` with its gradient in `grads` (same order and
+    /// lengths at every call).
+    pub fn step(&mut self, learning_rate: f64, params: &mut [&mut [f32]], grads: &[&[f32]]) {
+        assert_eq!(params.len(), grads.len(), "one gradient per parameter tensor");
+        let first = self.moments.is_empty();
+        if first {
+            self.moments = grads
+                .iter()
+                .map(|g| (vec![0.0; g.len()], vec![0.0; g.len()]))
+                .collect();
+        }
+        self.time += 1;
+        let bias_correction_2 = (1.0 - self.beta_2.powi(self.time)).sqrt();
+        let scalars = StepScalars {
+            beta_1: self.beta_1,
+            beta_2: self.beta_2,
+            one_minus_beta_1: 1.0 - self.beta_1,
+            one_minus_beta_2: 1.0 - self.beta_2,
+            combined_factor: bias_correction_2 / (1.0 - self.beta_1.powi(self.time)),
+            epsilon: self.epsilon * bias_correction_2,
+            // burn converts the f64 learning rate to the tensor's element type.
+            learning_rate: learning_rate as f32,
+            first,
+        };
+        for ((param, grad), (m, v)) in params.iter_mut().zip(grads).zip(&mut self.moments) {
+            assert_eq!(param.len(), grad.len(), "a gradient the size of its tensor");
+            update(scalars, param, grad, m, v);
+        }
+    }
+}
+
+/// burn's update, element by element: m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g²,
+/// θ ← θ − lr · (m·c) / (√v + ε'), with m = (1−β₁)g and v = (1−β₂)g² at the first step.
+fn update(s: StepScalars, param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+    for (((p, g), m), v) in param.iter_mut().zip(grad).zip(m).zip(v) {
+        let g = *g;
+        if s.first {
+            *m = g * s.one_minus_beta_1;
+            *v = (g * g) * s.one_minus_beta_2;
+        } else {
+            *m = *m * s.beta_1 + g * s.one_minus_beta_1;
+            *v = *v * s.beta_2 + (g * g) * s.one_minus_beta_2;
+        }
+        let step = (*m * s.combined_factor) / (v.sqrt() + s.epsilon);
+        *p -= step * s.learning_rate;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::{Module, Param};
+    use burn::nn::Linear;
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::{Tensor, TensorData};
+
+    use crate::manifold::train::device;
+
+    #[derive(Module, Debug)]
+    struct Two {
+        a: Linear,
+    }
+
+    fn values(n: usize, scale: f32, offset: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| ((((i + offset) * 7919) % 1000) as f32 / 1000.0 - 0.5) * scale)
+            .collect()
+    }
+
+    #[test]
+    fn matches_burn_adam_to_the_bit() {
+        let device = device();
+        let (inputs, outputs, rows) = (300, 250, 8);
+        let mut weight = values(inputs * outputs, 0.1, 0);
+        let mut bias = values(outputs, 0.1, 3);
+        let x = Tensor::<2>::from_data(
+            TensorData::new(values(rows * inputs, 2.0, 11), [rows, inputs]),
+            &device,
+        );
+        let mut net = Two {
+            a: Linear {
+                weight: Param::from_tensor(Tensor::<2>::from_data(
+                    TensorData::new(weight.clone(), [inputs, outputs]),
+                    &device,
+                )),
+                bias: Some(Param::from_tensor(Tensor::<1>::from_data(
+                    TensorData::new(bias.clone(), [outputs]),
+                    &device,
+                ))),
+            },
+        };
+        let mut burn_adam = AdamConfig::new()
+            .with_beta_1(0.9)
+            .with_beta_2(0.999)
+            .with_epsilon(1e-8)
+            .init();
+        let mut ours = Adam::new(0.9, 0.999, 1e-8);
+        for step in 0..6 {
+            let y = net.a.forward(x.clone());
+            let loss = (y.clone() * y).sum();
+            let mut grads = loss.backward();
+            let weight_grad = net.a.weight.val().grad_remove(&mut grads);
+            let bias_grad = net.a.bias.as_ref().and_then(|b| b.val().grad_remove(&mut grads));
+            let (Some(weight_grad), Some(bias_grad)) = (weight_grad, bias_grad) else {
+                panic!("both tensors have gradients");
+            };
+            // Hand the same gradients to burn's optimiser.
+            let mut params = GradientsParams::new();
+            params.register(net.a.weight.id, weight_grad.clone());
+            if let Some(b) = &net.a.bias {
+                params.register(b.id, bias_grad.clone());
+            }
+            let weight_grad = weight_grad.into_data().try_into_vec::<f32>().unwrap_or_default();
+            let bias_grad = bias_grad.into_data().try_into_vec::<f32>().unwrap_or_default();
+            assert_eq!(weight_grad.len(), weight.len());
+            net = burn_adam.step(1e-3, net, params);
+            ours.step(
+                1e-3,
+                &mut [&mut weight, &mut bias],
+                &[&weight_grad, &bias_grad],
+            );
+            let burn_weight = net.a.weight.val().into_data().try_into_vec::<f32>();
+            let burn_bias = net
+                .a
+                .bias
+                .as_ref()
+                .map(|b| b.val().into_data().try_into_vec::<f32>());
+            assert_eq!(burn_weight.ok(), Some(weight.clone()), "weights at step {step}");
+            assert_eq!(
+                burn_bias.and_then(Result::ok),
+                Some(bias.clone()),
+                "biases at step {step}"
+            );
+        }
+    }
+}
