@@ -56,6 +56,11 @@ pub struct GridArchive {
     /// Filled cell indices in the order they were first filled: uniform selection draws
     /// from here, and the order is part of the deterministic state.
     filled: Vec<usize>,
+    /// Per cell, the number of the change that last wrote it (0: never written), so that
+    /// what operators derive from an elite can be memoised until the elite changes.
+    revisions: Vec<u64>,
+    /// Changes so far.
+    changes: u64,
 }
 
 impl GridArchive {
@@ -66,6 +71,8 @@ impl GridArchive {
             axes: axes.to_vec(),
             cells: vec![None; cell_count],
             filled: Vec::new(),
+            revisions: vec![0; cell_count],
+            changes: 0,
         }
     }
 
@@ -97,6 +104,17 @@ impl GridArchive {
     /// The elite of `cell`, if any.
     pub fn get(&self, cell: usize) -> Option<&Elite> {
         self.cells.get(cell).and_then(Option::as_ref)
+    }
+
+    /// Which write put the current elite of `cell` there: different for every elite a cell
+    /// has held in this archive (0 for a cell never written or off the grid).
+    pub fn revision(&self, cell: usize) -> u64 {
+        self.revisions.get(cell).copied().unwrap_or(0)
+    }
+
+    fn touch(&mut self, cell: usize) {
+        self.changes += 1;
+        self.revisions[cell] = self.changes;
     }
 
     /// The bins of `descriptor` on each axis, or `None` when it has the wrong length or a
@@ -142,6 +160,7 @@ impl GridArchive {
         if was_empty {
             self.filled.push(cell);
         }
+        self.touch(cell);
         Some(was_empty)
     }
 
@@ -163,7 +182,7 @@ impl GridArchive {
             params: params.to_vec(),
             descriptor: evaluation.descriptor.clone(),
         };
-        match &mut self.cells[cell] {
+        let insertion = match &mut self.cells[cell] {
             slot @ None => {
                 *slot = Some(elite());
                 self.filled.push(cell);
@@ -177,7 +196,11 @@ impl GridArchive {
                     Insertion::Kept { cell }
                 }
             }
+        };
+        if insertion.inserted() {
+            self.touch(cell);
         }
+        insertion
     }
 }
 
@@ -251,5 +274,29 @@ mod tests {
             Insertion::Failed
         );
         assert_eq!(archive.filled_count(), 0);
+    }
+
+    #[test]
+    fn a_cell_s_revision_changes_exactly_when_its_elite_does() {
+        let mut archive = GridArchive::new(&AXES);
+        let mut rng = stream(1, Stream::Archive);
+        let cell = archive.cell_of(&[0.1, 0.1]).expect("in range");
+        assert_eq!(archive.revision(cell), 0);
+        archive.offer(&[0.0], &ok(vec![0.1, 0.1]), &mut rng);
+        let mut seen = vec![archive.revision(cell)];
+        for i in 0..50 {
+            let before = archive.revision(cell);
+            let outcome = archive.offer(&[i as f32], &ok(vec![0.1, 0.1]), &mut rng);
+            let after = archive.revision(cell);
+            assert_eq!(outcome.inserted(), after != before, "offer {i}: {outcome:?}");
+            if outcome.inserted() {
+                assert!(!seen.contains(&after), "revision {after} reused");
+                seen.push(after);
+            }
+        }
+        let other = archive.cell_of(&[0.9, 0.9]).expect("in range");
+        archive.place(other, Elite { params: vec![1.0], descriptor: vec![0.9, 0.9] });
+        assert!(!seen.contains(&archive.revision(other)));
+        assert_eq!(archive.revision(usize::MAX), 0);
     }
 }

@@ -10,6 +10,7 @@
 use poms_envs::PolicyShape;
 use poms_proto::v1;
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use super::{Candidate, Operator, Origin, RefitDetail, RefitReport, sampling, selection};
@@ -53,6 +54,11 @@ pub struct LearnedManifold {
     pub threshold: f64,
     /// Per-dimension range of the archive's latent codes after the last refit.
     pub spread: Vec<f64>,
+    /// [`LearnedManifold::latent_codes`]' memo since the last refit: cell → (the elite's
+    /// archive revision, its latent code if it is under ε_recn). Parents are drawn from
+    /// the same archive thousands of times per loop, and encoding and decoding them was
+    /// most of a PoMS iteration's time outside rollouts.
+    codes: HashMap<usize, (u64, Option<Vec<f64>>)>,
 }
 
 impl LearnedManifold {
@@ -66,6 +72,7 @@ impl LearnedManifold {
             pca: None,
             threshold: f64::INFINITY,
             spread: Vec::new(),
+            codes: HashMap::new(),
         }
     }
 
@@ -79,8 +86,13 @@ impl LearnedManifold {
 
     /// Refits on every elite of the archive; `None` if it holds fewer than two.
     pub fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
-        let data: Vec<Vec<f32>> = archive
+        let cells: Vec<usize> = archive
             .filled_cells()
+            .iter()
+            .copied()
+            .filter(|c| archive.get(*c).is_some())
+            .collect();
+        let data: Vec<Vec<f32>> = cells
             .iter()
             .filter_map(|c| archive.get(*c).map(|e| e.params.clone()))
             .collect();
@@ -131,20 +143,32 @@ impl LearnedManifold {
         let mut total = 0.0;
         let m = manifold.latent_size();
         let (mut low, mut high) = (vec![f64::INFINITY; m], vec![f64::NEG_INFINITY; m]);
-        // The same batched path as `ask`, so parents are compared like with like.
+        let mut encoded = Vec::with_capacity(data.len());
+        // The same batched path as `latent_codes`, so parents are compared like with like.
         for chunk in data.chunks(1024) {
             let rows: Vec<&[f32]> = chunk.iter().map(Vec::as_slice).collect();
             let zs = manifold.encode_batch(&rows);
             let backs = manifold.decode_batch(&zs);
             for ((row, back), z) in rows.iter().zip(&backs).zip(zs) {
-                total += squared_distance(row, back);
-                for (i, zi) in z.into_iter().enumerate() {
-                    low[i] = low[i].min(zi);
-                    high[i] = high[i].max(zi);
+                let error = squared_distance(row, back);
+                total += error;
+                for (i, zi) in z.iter().enumerate() {
+                    low[i] = low[i].min(*zi);
+                    high[i] = high[i].max(*zi);
                 }
+                encoded.push((z, error));
             }
         }
         self.threshold = total / data.len() as f64;
+        // Every elite's code under the new manifold, as `latent_codes` would compute it.
+        self.codes = cells
+            .iter()
+            .zip(encoded)
+            .map(|(cell, (z, error))| {
+                let code = (error < self.threshold).then_some(z);
+                (*cell, (archive.revision(*cell), code))
+            })
+            .collect();
         self.spread = low
             .iter()
             .zip(&high)
@@ -160,6 +184,42 @@ impl LearnedManifold {
 }
 
 impl LearnedManifold {
+    /// For each parent (cell, archive revision, parameters): its latent code z = E(θ) when
+    /// its reconstruction error ‖θ − D(E(θ))‖² is under ε_recn (so it is mutated in latent
+    /// space), `None` when it is not or nothing has been fit yet. Memoised per elite until
+    /// the next refit; the misses go through the manifold as one batch, and every row's
+    /// result is independent of its batch, so the memo never changes a bit.
+    pub fn latent_codes(&mut self, parents: &[(usize, u64, &[f32])]) -> Vec<Option<Vec<f64>>> {
+        let mut misses: Vec<(usize, u64, &[f32])> = Vec::new();
+        for &(cell, revision, params) in parents {
+            let known = self.codes.get(&cell).is_some_and(|(r, _)| *r == revision);
+            if !known && !misses.iter().any(|(c, _, _)| *c == cell) {
+                misses.push((cell, revision, params));
+            }
+        }
+        let Some(manifold) = self.get() else {
+            return vec![None; parents.len()];
+        };
+        if !misses.is_empty() {
+            let rows: Vec<&[f32]> = misses.iter().map(|(_, _, p)| *p).collect();
+            let zs = manifold.encode_batch(&rows);
+            let backs = manifold.decode_batch(&zs);
+            let threshold = self.threshold;
+            let fresh: Vec<Option<Vec<f64>>> = zs
+                .into_iter()
+                .zip(backs.iter().zip(&rows))
+                .map(|(z, (back, row))| (squared_distance(row, back) < threshold).then_some(z))
+                .collect();
+            for ((cell, revision, _), code) in misses.iter().zip(fresh) {
+                self.codes.insert(*cell, (*revision, code));
+            }
+        }
+        parents
+            .iter()
+            .map(|(cell, _, _)| self.codes.get(cell).and_then(|(_, code)| code.clone()))
+            .collect()
+    }
+
     /// Writes the learned state into `state` (for a checkpoint).
     pub fn save(&self, state: &mut v1::OperatorState) {
         state.autoencoder = self
@@ -199,6 +259,8 @@ impl LearnedManifold {
         }
         self.threshold = state.threshold.unwrap_or(f64::INFINITY);
         self.spread = state.spread.clone();
+        // Rebuilt lazily under the restored manifold (same values: it is a memo).
+        self.codes.clear();
         Ok(())
     }
 }
@@ -239,26 +301,18 @@ impl LatentSearch {
         &self.manifold
     }
 
-    /// Children of `parents` (cell, params), in order. The manifold's matrix products are
-    /// batched over the whole set; the random draws happen per child in parent order.
-    fn children(&self, parents: &[(usize, &[f32])], rng: &mut ChaCha8Rng) -> Vec<Candidate> {
+    /// Children of `parents` (cell, archive revision, params), in order. The manifold's
+    /// matrix products are batched over the whole set; the random draws happen per child in
+    /// parent order.
+    fn children(
+        &mut self,
+        parents: &[(usize, u64, &[f32])],
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Candidate> {
         let mut out: Vec<Candidate> = Vec::with_capacity(parents.len());
-        let latent_parents: Vec<Option<Vec<f64>>> = match self.manifold.get() {
-            Some(manifold) => {
-                let rows: Vec<&[f32]> = parents.iter().map(|(_, p)| *p).collect();
-                let zs = manifold.encode_batch(&rows);
-                let backs = manifold.decode_batch(&zs);
-                zs.into_iter()
-                    .zip(backs.iter().zip(&rows))
-                    .map(|(z, (back, row))| {
-                        (squared_distance(row, back) < self.manifold.threshold).then_some(z)
-                    })
-                    .collect()
-            }
-            None => vec![None; parents.len()],
-        };
+        let latent_parents = self.manifold.latent_codes(parents);
         let mut moved: Vec<(usize, Vec<f64>)> = Vec::new();
-        for ((cell, params), z) in parents.iter().zip(latent_parents) {
+        for ((cell, _, params), z) in parents.iter().zip(latent_parents) {
             let latent = match (z, self.manifold.get()) {
                 (Some(z), Some(manifold)) => match self.noise {
                     LatentNoise::Jacobian(mode) => {
@@ -313,9 +367,12 @@ impl Operator for LatentSearch {
         if parents.is_empty() {
             return self.initial_population(self.shape, count, rng);
         }
-        let elites: Vec<(usize, &[f32])> = parents
+        let elites: Vec<(usize, u64, &[f32])> = parents
             .into_iter()
-            .filter_map(|cell| archive.get(cell).map(|e| (cell, e.params.as_slice())))
+            .filter_map(|cell| {
+                let elite = archive.get(cell)?;
+                Some((cell, archive.revision(cell), elite.params.as_slice()))
+            })
             .collect();
         self.children(&elites, rng)
     }
