@@ -288,14 +288,24 @@ mod tests {
             let before = archive.revision(cell);
             let outcome = archive.offer(&[i as f32], &ok(vec![0.1, 0.1]), &mut rng);
             let after = archive.revision(cell);
-            assert_eq!(outcome.inserted(), after != before, "offer {i}: {outcome:?}");
+            assert_eq!(
+                outcome.inserted(),
+                after != before,
+                "offer {i}: {outcome:?}"
+            );
             if outcome.inserted() {
                 assert!(!seen.contains(&after), "revision {after} reused");
                 seen.push(after);
             }
         }
         let other = archive.cell_of(&[0.9, 0.9]).expect("in range");
-        archive.place(other, Elite { params: vec![1.0], descriptor: vec![0.9, 0.9] });
+        archive.place(
+            other,
+            Elite {
+                params: vec![1.0],
+                descriptor: vec![0.9, 0.9],
+            },
+        );
         assert!(!seen.contains(&archive.revision(other)));
         assert_eq!(archive.revision(usize::MAX), 0);
     }

@@ -8,8 +8,6 @@
 //! over two threads was slower on the 2-core VM measured, where waking the second core
 //! costs more than half of the pass.
 
-
-
 /// Adam's hyperparameters and its per-tensor moments.
 #[derive(Debug, Clone)]
 pub struct Adam {
@@ -52,7 +50,11 @@ impl Adam {
     /// One update of every tensor in `params` with its gradient in `grads` (same order and
     /// lengths at every call).
     pub fn step(&mut self, learning_rate: f64, params: &mut [&mut [f32]], grads: &[&[f32]]) {
-        assert_eq!(params.len(), grads.len(), "one gradient per parameter tensor");
+        assert_eq!(
+            params.len(),
+            grads.len(),
+            "one gradient per parameter tensor"
+        );
         let first = self.moments.is_empty();
         if first {
             self.moments = grads
@@ -151,7 +153,11 @@ mod tests {
             let loss = (y.clone() * y).sum();
             let mut grads = loss.backward();
             let weight_grad = net.a.weight.val().grad_remove(&mut grads);
-            let bias_grad = net.a.bias.as_ref().and_then(|b| b.val().grad_remove(&mut grads));
+            let bias_grad = net
+                .a
+                .bias
+                .as_ref()
+                .and_then(|b| b.val().grad_remove(&mut grads));
             let (Some(weight_grad), Some(bias_grad)) = (weight_grad, bias_grad) else {
                 panic!("both tensors have gradients");
             };
@@ -161,8 +167,14 @@ mod tests {
             if let Some(b) = &net.a.bias {
                 params.register(b.id, bias_grad.clone());
             }
-            let weight_grad = weight_grad.into_data().try_into_vec::<f32>().unwrap_or_default();
-            let bias_grad = bias_grad.into_data().try_into_vec::<f32>().unwrap_or_default();
+            let weight_grad = weight_grad
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap_or_default();
+            let bias_grad = bias_grad
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap_or_default();
             assert_eq!(weight_grad.len(), weight.len());
             net = burn_adam.step(1e-3, net, params);
             ours.step(
@@ -176,7 +188,11 @@ mod tests {
                 .bias
                 .as_ref()
                 .map(|b| b.val().into_data().try_into_vec::<f32>());
-            assert_eq!(burn_weight.ok(), Some(weight.clone()), "weights at step {step}");
+            assert_eq!(
+                burn_weight.ok(),
+                Some(weight.clone()),
+                "weights at step {step}"
+            );
             assert_eq!(
                 burn_bias.and_then(Result::ok),
                 Some(bias.clone()),

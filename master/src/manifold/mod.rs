@@ -2,7 +2,7 @@
 //!
 //! - [`autoencoder`]: the paper's AE (plain-Rust weights, encode/decode, analytic decoder
 //!   Jacobian) and [`train`] (burn, ndarray + autodiff);
-//! - [`adam`]: burn's Adam fused into one threaded pass per tensor, for [`train`];
+//! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
 //! - [`pca`]: the linear alternative with the same interface;
 //! - [`linalg`]: Cholesky with a documented jitter and friends;
 //! - here: the [`Manifold`] interface and the Jacobian-scaled latent sampling of PoMS.
