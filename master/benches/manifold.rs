@@ -11,7 +11,8 @@
 //!   2 evaluator threads (2D-Striker unless POMS_BENCH_ENV says otherwise).
 //!
 //! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper schedule's epochs in
-//! `schedule`, default 1000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
+//! `schedule`, default 1000), POMS_BENCH_SCHEDULES (comma-separated indices of the
+//! `schedule` candidates to run, default all), POMS_BENCH_LOOPS (loops in `loop`, default 2),
 //! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10), POMS_BENCH_COVARIANCE
 //! (`paper` or `pinv` in `loop`, default paper).
 
@@ -167,23 +168,37 @@ fn schedule() {
     let paper_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 1000) as u64;
     let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
     let base = default_train();
+    // (label, learning rate, epoch cap, early-stopping window, minibatch rows)
     let candidates = [
         (
-            "paper: lr 1e-5, window 100 (epochs capped)",
+            "paper: lr 1e-5, window 100 (epochs capped), batch 64",
             1e-5,
             paper_epochs,
             100,
+            64,
         ),
-        ("lr 1e-4, window 100, ≤ 300", 1e-4, 300, 100),
-        ("lr 1e-3, window 100, ≤ 300", 1e-3, 300, 100),
-        ("lr 1e-3, window 20, ≤ 100 (default)", 1e-3, 100, 20),
-        ("lr 3e-3, window 10, ≤ 40", 3e-3, 40, 10),
+        ("lr 1e-4, window 100, ≤ 300, batch 64", 1e-4, 300, 100, 64),
+        ("lr 1e-3, window 100, ≤ 300, batch 64", 1e-3, 300, 100, 64),
+        ("lr 1e-3, window 20, ≤ 100, batch 64", 1e-3, 100, 20, 64),
+        ("lr 3e-3, window 10, ≤ 40, batch 64", 3e-3, 40, 10, 64),
+        ("lr 1e-3, window 20, ≤ 100, batch 128", 1e-3, 100, 20, 128),
+        ("lr 2e-3, window 20, ≤ 100, batch 128", 2e-3, 100, 20, 128),
+        ("lr 2e-3, window 20, ≤ 100, batch 256", 2e-3, 100, 20, 256),
+        ("lr 3e-3, window 20, ≤ 100, batch 256", 3e-3, 100, 20, 256),
     ];
-    for (label, lr, epochs, window) in candidates {
+    let only = std::env::var("POMS_BENCH_SCHEDULES").ok();
+    for (index, (label, lr, epochs, window, batch_size)) in candidates.into_iter().enumerate() {
+        if only
+            .as_deref()
+            .is_some_and(|list| !list.split(',').any(|i| i.trim() == index.to_string()))
+        {
+            continue;
+        }
         let config = TrainConfig {
             learning_rate: lr,
             max_epochs: epochs,
             window,
+            batch_size,
             ..base
         };
         let start = Instant::now();

@@ -113,7 +113,12 @@ fn layers_of(ae: &Autoencoder) -> [Dense; 4] {
 /// taken out of `grads` (taking them, rather than reading, lets burn hand over its buffers
 /// without a copy).
 fn layer_gradients(net: &Net, layers: &[Dense; 4], grads: &mut Gradients) -> Vec<Vec<f32>> {
-    let linears = [&net.enc_hidden, &net.enc_latent, &net.dec_hidden, &net.dec_out];
+    let linears = [
+        &net.enc_hidden,
+        &net.enc_latent,
+        &net.dec_hidden,
+        &net.dec_out,
+    ];
     let mut out = Vec::with_capacity(8);
     for (linear, shape) in linears.into_iter().zip(layers) {
         // Every parameter takes part in the loss; a missing gradient would be a zero one.
@@ -303,9 +308,11 @@ mod tests {
 
     /// FNV-1a over the bits of every weight.
     fn weights_fingerprint(ae: &Autoencoder) -> u64 {
-        ae.flat_weights().iter().fold(0xcbf2_9ce4_8422_2325, |h, w| {
-            (h ^ u64::from(w.to_bits())).wrapping_mul(0x0100_0000_01b3)
-        })
+        ae.flat_weights()
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325, |h, w| {
+                (h ^ u64::from(w.to_bits())).wrapping_mul(0x0100_0000_01b3)
+            })
     }
 
     /// Golden bits of one refit (a partial last minibatch included). Training is part of
@@ -332,7 +339,11 @@ mod tests {
                 report.train_curve[24].to_bits(),
                 weights_fingerprint(&trained)
             ),
-            (0x3ff4_e2a8_6000_0000, 0x3ff4_7f2e_4270_2702, 0xcedb_f68e_299b_52b7),
+            (
+                0x3ff4_e2a8_6000_0000,
+                0x3ff4_7f2e_4270_2702,
+                0xcedb_f68e_299b_52b7
+            ),
             "test loss {}, last train loss {}",
             report.test_loss,
             report.train_curve[24]
