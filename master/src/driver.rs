@@ -14,7 +14,7 @@ use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{self, CheckpointError, codec};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::evaluator::{Evaluator, EvaluatorError};
-use crate::operators::{self, Candidate, Operator, Origin, RefitReport};
+use crate::operators::{self, Candidate, Operator, Origin, RefitReport, RefitWatcher};
 use crate::rng::{self, ChaCha8Rng, Stream};
 
 /// What one iteration did (a row of `coverage.csv`).
@@ -154,6 +154,11 @@ impl Experiment {
     /// The environment's published spec.
     pub fn env(&self) -> &EnvSpec {
         &self.env
+    }
+
+    /// Reports every later refit's epochs to `watcher` (results do not change).
+    pub fn watch_refits(&mut self, watcher: RefitWatcher) {
+        self.operator.watch_refits(watcher);
     }
 
     /// The archive as it stands.

@@ -3,7 +3,7 @@
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use poms_master::archive::{GridArchive, Insertion};
 use poms_master::driver::{IterationRecord, Observer, ObserverError};
-use poms_master::operators::Candidate;
+use poms_master::operators::{Candidate, RefitWatcher};
 
 /// Shows evaluations done, coverage, rate and ETA.
 #[derive(Debug)]
@@ -28,6 +28,19 @@ impl Progress {
         bar.set_style(style);
         bar.set_position(done);
         Self { bar }
+    }
+
+    /// A watcher that shows a refit's epochs on the bar, so that a long refit (minutes at
+    /// the paper's schedule) does not look like a hang; the next iteration puts the
+    /// coverage back.
+    pub fn refit_watcher(&self) -> RefitWatcher {
+        let bar = self.bar.clone();
+        RefitWatcher::new(move |p| {
+            bar.set_message(format!(
+                "refitting the autoencoder: epoch {}/{} · held-out ‖θ−θ̂‖² {:.2}",
+                p.epoch, p.max_epochs, p.test_loss
+            ));
+        })
     }
 
     /// Clears the bar.

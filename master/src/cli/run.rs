@@ -112,6 +112,7 @@ pub fn execute(
         threads = pool.threads(), out = %out.display(), "starting experiment"
     );
     let mut progress = Progress::new(spec.evals);
+    experiment.watch_refits(progress.refit_watcher());
     let started = Instant::now();
     let outcome = results::run_into_with(&mut experiment, &mut pool, out, &mut progress, log);
     progress.finish();
@@ -143,6 +144,9 @@ pub fn resume(dir: &Path, threads: usize) -> anyhow::Result<Finished> {
         );
     }
     let mut progress = Progress::starting_at(spec.evals, done);
+    interrupted
+        .experiment
+        .watch_refits(progress.refit_watcher());
     let started = Instant::now();
     let outcome = results::resume_into(&mut interrupted, &mut pool, dir, &mut progress);
     progress.finish();

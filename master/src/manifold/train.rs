@@ -181,6 +181,17 @@ pub fn slope(values: &[f64]) -> f64 {
     sxy / sxx
 }
 
+/// How far a refit has got: sent after every epoch to whoever watches (a progress bar).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochProgress {
+    /// Epochs done.
+    pub epoch: u64,
+    /// The schedule's upper bound (early stopping usually ends the refit before it).
+    pub max_epochs: u64,
+    /// Held-out loss after this epoch.
+    pub test_loss: f64,
+}
+
 /// Trains `ae` on `data` (one policy per row) with a fresh Adam optimiser, returning the
 /// trained weights and what happened. A random `test_share` of the rows is held out for
 /// early stopping; minibatch order is reshuffled every epoch from `rng`.
@@ -189,6 +200,17 @@ pub fn train(
     data: &[Vec<f32>],
     config: &TrainConfig,
     rng: &mut ChaCha8Rng,
+) -> (Autoencoder, TrainReport) {
+    train_watched(ae, data, config, rng, &mut |_| {})
+}
+
+/// [`train`], calling `on_epoch` after every epoch (which cannot change the result).
+pub fn train_watched(
+    ae: &Autoencoder,
+    data: &[Vec<f32>],
+    config: &TrainConfig,
+    rng: &mut ChaCha8Rng,
+    on_epoch: &mut dyn FnMut(EpochProgress),
 ) -> (Autoencoder, TrainReport) {
     let device = device();
     let n = data.len();
@@ -229,6 +251,11 @@ pub fn train(
         train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
         epochs += 1;
         curve.push(scalar(loss(&net_of(&layers, &plain), test.clone())));
+        on_epoch(EpochProgress {
+            epoch: epochs,
+            max_epochs: config.max_epochs,
+            test_loss: curve[curve.len() - 1],
+        });
         if curve.len() >= config.window.max(2)
             && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope
         {
@@ -348,6 +375,35 @@ mod tests {
             report.test_loss,
             report.train_curve[24]
         );
+    }
+
+    #[test]
+    fn a_watched_refit_reports_every_epoch_and_trains_the_same() {
+        let data = manifold_data(200, 5);
+        let ae = Autoencoder::new(60, 16, 3, &mut stream(4, Stream::Manifold));
+        let config = TrainConfig {
+            learning_rate: 1e-3,
+            max_epochs: 12,
+            batch_size: 64,
+            window: 100,
+            stop_slope: 0.0,
+            test_share: 0.3,
+        };
+        let mut seen = Vec::new();
+        let watched = train_watched(
+            &ae,
+            &data,
+            &config,
+            &mut stream(4, Stream::Manifold),
+            &mut |p| seen.push(p),
+        );
+        let plain = train(&ae, &data, &config, &mut stream(4, Stream::Manifold));
+        assert_eq!(watched, plain);
+        let epochs: Vec<u64> = seen.iter().map(|p| p.epoch).collect();
+        assert_eq!(epochs, (1..=12).collect::<Vec<_>>());
+        let losses: Vec<f64> = seen.iter().map(|p| p.test_loss).collect();
+        assert_eq!(losses, plain.1.test_curve);
+        assert!(seen.iter().all(|p| p.max_epochs == 12));
     }
 
     #[test]

@@ -15,7 +15,7 @@ use rand::RngExt;
 
 use super::mape_isolinedd::{iso_line_dd, other_elite};
 use super::poms::{LearnedManifold, ManifoldKind};
-use super::{Candidate, Operator, Origin, RefitReport, sampling, selection};
+use super::{Candidate, Operator, Origin, RefitReport, RefitWatcher, sampling, selection};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::ManifoldSettings;
@@ -215,6 +215,10 @@ impl Operator for Dde {
 
     fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         self.manifold.refit(archive, rng)
+    }
+
+    fn watch_refits(&mut self, watcher: RefitWatcher) {
+        self.manifold.watch(watcher);
     }
 
     fn save_state(&self) -> v1::OperatorState {

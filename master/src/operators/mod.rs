@@ -29,10 +29,36 @@ use poms_envs::PolicyShape;
 
 use poms_proto::v1;
 
+use std::sync::Arc;
+
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::{Algo, ExperimentSpec};
+use crate::manifold::train::EpochProgress;
 use crate::rng::ChaCha8Rng;
+
+/// Hears a refit's progress after every epoch, for people watching (a progress bar); it
+/// sees copies of numbers and cannot change a result.
+#[derive(Clone)]
+pub struct RefitWatcher(Arc<dyn Fn(EpochProgress) + Send + Sync>);
+
+impl RefitWatcher {
+    /// A watcher calling `hear` after every epoch.
+    pub fn new(hear: impl Fn(EpochProgress) + Send + Sync + 'static) -> Self {
+        Self(Arc::new(hear))
+    }
+
+    /// Passes one epoch's progress on.
+    pub fn notify(&self, progress: EpochProgress) {
+        (self.0)(progress);
+    }
+}
+
+impl std::fmt::Debug for RefitWatcher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RefitWatcher")
+    }
+}
 
 /// How a candidate was made (logged per evaluation, and the basis of the mixing ratio).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -115,6 +141,10 @@ pub trait Operator: Send {
     fn refit(&mut self, _archive: &GridArchive, _rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         None
     }
+
+    /// Reports the progress of every later refit to `watcher` (operators that learn nothing
+    /// ignore it).
+    fn watch_refits(&mut self, _watcher: RefitWatcher) {}
 
     /// The state a checkpoint must keep (learned models, bandit statistics); empty for
     /// operators that keep nothing between iterations.

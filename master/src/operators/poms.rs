@@ -13,13 +13,15 @@ use poms_proto::v1;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use super::{Candidate, Operator, Origin, RefitDetail, RefitReport, sampling, selection};
+use super::{
+    Candidate, Operator, Origin, RefitDetail, RefitReport, RefitWatcher, sampling, selection,
+};
 use crate::archive::GridArchive;
 use crate::checkpoint::{CheckpointError, codec};
 use crate::config::ManifoldSettings;
 use crate::manifold::autoencoder::Autoencoder;
 use crate::manifold::pca::Pca;
-use crate::manifold::train::train;
+use crate::manifold::train::train_watched;
 use crate::manifold::{LatentCovariance, Manifold, sample_diagonal, sample_latent};
 use crate::rng::ChaCha8Rng;
 
@@ -59,6 +61,8 @@ pub struct LearnedManifold {
     /// the same archive thousands of times per loop, and encoding and decoding them was
     /// most of a PoMS iteration's time outside rollouts.
     codes: HashMap<usize, (u64, Option<Vec<f64>>)>,
+    /// Who hears each refit's epochs, if anyone.
+    watcher: Option<RefitWatcher>,
 }
 
 impl LearnedManifold {
@@ -73,7 +77,13 @@ impl LearnedManifold {
             threshold: f64::INFINITY,
             spread: Vec::new(),
             codes: HashMap::new(),
+            watcher: None,
         }
+    }
+
+    /// Reports every later refit's epochs to `watcher`.
+    pub fn watch(&mut self, watcher: RefitWatcher) {
+        self.watcher = Some(watcher);
     }
 
     /// The current manifold, once one has been fit.
@@ -105,7 +115,13 @@ impl LearnedManifold {
                 let current = self.ae.take().unwrap_or_else(|| {
                     Autoencoder::new(self.params, s.hidden_size, s.latent_size, rng)
                 });
-                let (trained, report) = train(&current, &data, &s.train, rng);
+                let watcher = self.watcher.clone();
+                let (trained, report) =
+                    train_watched(&current, &data, &s.train, rng, &mut |progress| {
+                        if let Some(w) = &watcher {
+                            w.notify(progress);
+                        }
+                    });
                 let detail = RefitDetail {
                     train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
                     test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
@@ -379,6 +395,10 @@ impl Operator for LatentSearch {
 
     fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
         self.manifold.refit(archive, rng)
+    }
+
+    fn watch_refits(&mut self, watcher: RefitWatcher) {
+        self.manifold.watch(watcher);
     }
 
     fn save_state(&self) -> v1::OperatorState {
