@@ -1,6 +1,6 @@
 //! Progress for people: a bar on a terminal, and a stdout line per loop (its checkpoint).
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use poms_master::archive::{GridArchive, Insertion};
 use poms_master::driver::{IterationRecord, Observer, ObserverError};
 use poms_master::operators::{Candidate, RefitWatcher};
@@ -21,8 +21,14 @@ impl Progress {
     pub fn starting_at(total: u64, done: u64) -> Self {
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
         let style = ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} evals · {msg} · {per_sec} · ETA {eta}",
+            "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} evals · {msg} · {rate} · ETA {eta}",
         )
+        .map(|style| {
+            // Whole evaluations per second (`{per_sec}` prints four decimals).
+            style.with_key("rate", |state: &ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.0} evals/s", state.per_sec());
+            })
+        })
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> ");
         bar.set_style(style);
