@@ -122,13 +122,23 @@ fn print_progress(p: &v1::Progress) {
         .parameter_space_share
         .map(|s| format!(" · parameter-space share {s:.2}"))
         .unwrap_or_default();
+    let refit = p
+        .refit
+        .as_ref()
+        .map(|r| {
+            format!(
+                " · refitting the autoencoder: epoch {}/{}, held-out ‖θ−θ̂‖² {:.2}",
+                r.epoch, r.max_epochs, r.test_loss
+            )
+        })
+        .unwrap_or_default();
     let error = if p.error.is_empty() {
         String::new()
     } else {
         format!(" · error: {}", p.error)
     };
     println!(
-        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share} · {}{error}",
+        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share}{refit} · {}{error}",
         p.experiment_id,
         state_name(p.state),
         p.env,

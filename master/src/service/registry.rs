@@ -13,7 +13,7 @@ use super::remote_pool::RemotePool;
 use crate::archive::{GridArchive, Insertion};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
-use crate::operators::Candidate;
+use crate::operators::{Candidate, RefitWatcher};
 use crate::output::ArchiveFiles;
 use crate::report::runs::{CoverageRow, read_coverage};
 use crate::results::{self, Interrupted, ResultsError};
@@ -365,17 +365,19 @@ impl Registry {
     }
 }
 
-fn run_experiment(entry: &Entry, start: Start, mut pool: RemotePool) {
+fn run_experiment(entry: &Arc<Entry>, start: Start, mut pool: RemotePool) {
     let mut publisher = Publisher {
         entry,
         loop_index: 0,
     };
     let (experiment, outcome) = match start {
         Start::Fresh(mut experiment) => {
+            experiment.watch_refits(refit_publisher(entry));
             let outcome = results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
             (*experiment, outcome)
         }
         Start::Resumed(mut interrupted) => {
+            interrupted.experiment.watch_refits(refit_publisher(entry));
             entry.set_snapshot(interrupted.experiment.archive());
             let outcome =
                 results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);
@@ -410,6 +412,20 @@ fn run_experiment(entry: &Entry, start: Start, mut pool: RemotePool) {
     }
 }
 
+/// Publishes every refit epoch to the experiment's watchers.
+fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
+    let entry = Arc::clone(entry);
+    RefitWatcher::new(move |epoch| {
+        entry.progress.send_modify(|p| {
+            p.refit = Some(v1::RefitProgress {
+                epoch: epoch.epoch,
+                max_epochs: epoch.max_epochs,
+                test_loss: epoch.test_loss,
+            });
+        });
+    })
+}
+
 /// Publishes progress after every iteration and stops the run once cancelled.
 struct Publisher<'a> {
     entry: &'a Entry,
@@ -434,6 +450,7 @@ impl Observer for Publisher<'_> {
             p.filled = record.filled as u64;
             p.r#loop = record.loop_index;
             p.parameter_space_share = record.parameter_space_share;
+            p.refit = None;
             if let Some(refit) = &record.refit {
                 p.manifold_test_loss = Some(refit.test_loss);
             }
@@ -442,5 +459,66 @@ impl Observer for Publisher<'_> {
             return Err("cancelled".into());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Algo;
+    use crate::manifold::train::EpochProgress;
+
+    #[test]
+    fn watchers_see_each_refit_epoch_until_the_next_iteration() {
+        let spec = ExperimentSpec::tiny(Algo::Poms, 100, 1, 2);
+        let entry = Arc::new(Entry::new(
+            "e1".into(),
+            spec.clone(),
+            PathBuf::from("unused"),
+            v1::ExperimentState::Running,
+            0,
+        ));
+        let mut watch = entry.subscribe();
+        let publisher = refit_publisher(&entry);
+        for epoch in 1..=3 {
+            publisher.notify(EpochProgress {
+                epoch,
+                max_epochs: 10,
+                test_loss: 1.0 / epoch as f64,
+            });
+            assert!(
+                watch.has_changed().unwrap_or(false),
+                "epoch {epoch} published"
+            );
+            let seen = watch.borrow_and_update().refit;
+            assert_eq!(
+                seen,
+                Some(v1::RefitProgress {
+                    epoch,
+                    max_epochs: 10,
+                    test_loss: 1.0 / epoch as f64
+                })
+            );
+        }
+        let record = IterationRecord {
+            evaluations: 20,
+            loop_index: 1,
+            iteration: 3,
+            filled: 4,
+            coverage: 0.01,
+            new_cells: 1,
+            replaced: 0,
+            failed: 0,
+            parameter_space_share: Some(0.5),
+            refit: None,
+        };
+        let mut iterations = Publisher {
+            entry: &entry,
+            loop_index: 1,
+        };
+        let archive = GridArchive::new(spec.env.spec().grid);
+        assert!(iterations.iteration(&record, &[], &[], &archive).is_ok());
+        assert_eq!(entry.progress().refit, None);
+        assert_eq!(entry.progress().evaluations, 20);
     }
 }
