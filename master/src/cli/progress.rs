@@ -46,6 +46,7 @@ impl Progress {
                 "refitting the autoencoder: epoch {}/{} · held-out ‖θ−θ̂‖² {:.2}",
                 p.epoch, p.max_epochs, p.test_loss
             ));
+            std::ops::ControlFlow::Continue(())
         })
     }
 

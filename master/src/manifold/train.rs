@@ -9,6 +9,8 @@
 //! refit is a pure function of the archive, the previous weights and the Manifold random
 //! stream, and the test `a_refit_s_bits_are_pinned` guards its bits.
 
+use std::ops::ControlFlow;
+
 use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::tensor::activation::elu;
@@ -201,16 +203,18 @@ pub fn train(
     config: &TrainConfig,
     rng: &mut ChaCha8Rng,
 ) -> (Autoencoder, TrainReport) {
-    train_watched(ae, data, config, rng, &mut |_| {})
+    train_watched(ae, data, config, rng, &mut |_| ControlFlow::Continue(()))
 }
 
-/// [`train`], calling `on_epoch` after every epoch (which cannot change the result).
+/// [`train`], calling `on_epoch` after every epoch. Continuing changes nothing; `Break`
+/// abandons the refit there (for an experiment being cancelled, whose results are thrown
+/// away).
 pub fn train_watched(
     ae: &Autoencoder,
     data: &[Vec<f32>],
     config: &TrainConfig,
     rng: &mut ChaCha8Rng,
-    on_epoch: &mut dyn FnMut(EpochProgress),
+    on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
 ) -> (Autoencoder, TrainReport) {
     let device = device();
     let n = data.len();
@@ -251,11 +255,14 @@ pub fn train_watched(
         train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
         epochs += 1;
         curve.push(scalar(loss(&net_of(&layers, &plain), test.clone())));
-        on_epoch(EpochProgress {
+        let heard = on_epoch(EpochProgress {
             epoch: epochs,
             max_epochs: config.max_epochs,
             test_loss: curve[curve.len() - 1],
         });
+        if heard.is_break() {
+            break;
+        }
         if curve.len() >= config.window.max(2)
             && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope
         {
@@ -395,7 +402,10 @@ mod tests {
             &data,
             &config,
             &mut stream(4, Stream::Manifold),
-            &mut |p| seen.push(p),
+            &mut |p| {
+                seen.push(p);
+                ControlFlow::Continue(())
+            },
         );
         let plain = train(&ae, &data, &config, &mut stream(4, Stream::Manifold));
         assert_eq!(watched, plain);
@@ -404,6 +414,22 @@ mod tests {
         let losses: Vec<f64> = seen.iter().map(|p| p.test_loss).collect();
         assert_eq!(losses, plain.1.test_curve);
         assert!(seen.iter().all(|p| p.max_epochs == 12));
+
+        let (_, stopped) = train_watched(
+            &ae,
+            &data,
+            &config,
+            &mut stream(4, Stream::Manifold),
+            &mut |p| {
+                if p.epoch == 3 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            },
+        );
+        assert_eq!(stopped.epochs, 3);
+        assert_eq!(stopped.test_curve, plain.1.test_curve[..3]);
     }
 
     #[test]

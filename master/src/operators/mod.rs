@@ -29,6 +29,7 @@ use poms_envs::PolicyShape;
 
 use poms_proto::v1;
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
 
 use crate::archive::{GridArchive, Insertion};
@@ -37,20 +38,21 @@ use crate::config::{Algo, ExperimentSpec};
 use crate::manifold::train::EpochProgress;
 use crate::rng::ChaCha8Rng;
 
-/// Hears a refit's progress after every epoch, for people watching (a progress bar); it
-/// sees copies of numbers and cannot change a result.
+/// Hears a refit's progress after every epoch, for people watching (a progress bar). It
+/// sees copies of numbers: continuing changes no result; `Break` abandons the refit, for an
+/// experiment being cancelled (whose results are thrown away).
 #[derive(Clone)]
-pub struct RefitWatcher(Arc<dyn Fn(EpochProgress) + Send + Sync>);
+pub struct RefitWatcher(Arc<dyn Fn(EpochProgress) -> ControlFlow<()> + Send + Sync>);
 
 impl RefitWatcher {
     /// A watcher calling `hear` after every epoch.
-    pub fn new(hear: impl Fn(EpochProgress) + Send + Sync + 'static) -> Self {
+    pub fn new(hear: impl Fn(EpochProgress) -> ControlFlow<()> + Send + Sync + 'static) -> Self {
         Self(Arc::new(hear))
     }
 
-    /// Passes one epoch's progress on.
-    pub fn notify(&self, progress: EpochProgress) {
-        (self.0)(progress);
+    /// Passes one epoch's progress on; `Break` asks to stop the refit.
+    pub fn notify(&self, progress: EpochProgress) -> ControlFlow<()> {
+        (self.0)(progress)
     }
 }
 

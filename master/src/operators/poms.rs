@@ -11,6 +11,7 @@ use poms_envs::PolicyShape;
 use poms_proto::v1;
 
 use std::collections::HashMap;
+use std::ops::ControlFlow;
 use std::sync::Arc;
 
 use super::{
@@ -118,9 +119,9 @@ impl LearnedManifold {
                 let watcher = self.watcher.clone();
                 let (trained, report) =
                     train_watched(&current, &data, &s.train, rng, &mut |progress| {
-                        if let Some(w) = &watcher {
-                            w.notify(progress);
-                        }
+                        watcher
+                            .as_ref()
+                            .map_or(ControlFlow::Continue(()), |w| w.notify(progress))
                     });
                 let detail = RefitDetail {
                     train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),

@@ -412,7 +412,8 @@ fn run_experiment(entry: &Arc<Entry>, start: Start, mut pool: RemotePool) {
     }
 }
 
-/// Publishes every refit epoch to the experiment's watchers.
+/// Publishes every refit epoch to the experiment's watchers, and abandons the refit once
+/// the experiment is cancelled (a refit at the paper's schedule can take minutes).
 fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
     let entry = Arc::clone(entry);
     RefitWatcher::new(move |epoch| {
@@ -423,6 +424,11 @@ fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
                 test_loss: epoch.test_loss,
             });
         });
+        if entry.cancelled.load(Ordering::SeqCst) {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
     })
 }
 
@@ -481,11 +487,12 @@ mod tests {
         let mut watch = entry.subscribe();
         let publisher = refit_publisher(&entry);
         for epoch in 1..=3 {
-            publisher.notify(EpochProgress {
+            let heard = publisher.notify(EpochProgress {
                 epoch,
                 max_epochs: 10,
                 test_loss: 1.0 / epoch as f64,
             });
+            assert!(heard.is_continue(), "a running experiment's refit goes on");
             assert!(
                 watch.has_changed().unwrap_or(false),
                 "epoch {epoch} published"
@@ -520,5 +527,13 @@ mod tests {
         assert!(iterations.iteration(&record, &[], &[], &archive).is_ok());
         assert_eq!(entry.progress().refit, None);
         assert_eq!(entry.progress().evaluations, 20);
+
+        entry.cancel();
+        let heard = publisher.notify(EpochProgress {
+            epoch: 4,
+            max_epochs: 10,
+            test_loss: 0.2,
+        });
+        assert!(heard.is_break(), "a cancelled experiment's refit stops");
     }
 }
