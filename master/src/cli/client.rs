@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use poms_master::manifold::train::EpochProgress;
 use poms_proto::v1;
 use poms_proto::v1::experiments_client::ExperimentsClient;
 use poms_worker::auth::BearerToken;
@@ -126,10 +127,12 @@ fn print_progress(p: &v1::Progress) {
         .refit
         .as_ref()
         .map(|r| {
-            format!(
-                " · refitting the autoencoder: epoch {}/{}, held-out ‖θ−θ̂‖² {:.2}",
-                r.epoch, r.max_epochs, r.test_loss
-            )
+            let epoch = EpochProgress {
+                epoch: r.epoch,
+                max_epochs: r.max_epochs,
+                test_loss: r.test_loss,
+            };
+            format!(" · {epoch}")
         })
         .unwrap_or_default();
     let error = if p.error.is_empty() {

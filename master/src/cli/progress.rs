@@ -42,10 +42,7 @@ impl Progress {
     pub fn refit_watcher(&self) -> RefitWatcher {
         let bar = self.bar.clone();
         RefitWatcher::new(move |p| {
-            bar.set_message(format!(
-                "refitting the autoencoder: epoch {}/{} · held-out ‖θ−θ̂‖² {:.2}",
-                p.epoch, p.max_epochs, p.test_loss
-            ));
+            bar.set_message(p.to_string());
             std::ops::ControlFlow::Continue(())
         })
     }

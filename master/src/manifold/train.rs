@@ -123,23 +123,23 @@ fn layer_gradients(net: &Net, layers: &[Dense; 4], grads: &mut Gradients) -> Vec
     ];
     let mut out = Vec::with_capacity(8);
     for (linear, shape) in linears.into_iter().zip(layers) {
-        // Every parameter takes part in the loss; a missing gradient would be a zero one.
-        let weight = linear
-            .weight
-            .val()
-            .grad_remove(grads)
-            .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
-            .unwrap_or_else(|| vec![0.0; shape.weight.len()]);
+        let weight = linear.weight.val().grad_remove(grads);
+        out.push(gradient_vec(weight, shape.weight.len()));
         let bias = linear
             .bias
             .as_ref()
-            .and_then(|b| b.val().grad_remove(grads))
-            .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
-            .unwrap_or_else(|| vec![0.0; shape.bias.len()]);
-        out.push(weight);
-        out.push(bias);
+            .and_then(|b| b.val().grad_remove(grads));
+        out.push(gradient_vec(bias, shape.bias.len()));
     }
     out
+}
+
+/// A taken gradient as a vector; every parameter takes part in the loss, so a missing one
+/// would be a zero gradient.
+fn gradient_vec<const D: usize>(gradient: Option<Tensor<D>>, len: usize) -> Vec<f32> {
+    gradient
+        .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
+        .unwrap_or_else(|| vec![0.0; len])
 }
 
 fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
@@ -192,6 +192,16 @@ pub struct EpochProgress {
     pub max_epochs: u64,
     /// Held-out loss after this epoch.
     pub test_loss: f64,
+}
+
+impl std::fmt::Display for EpochProgress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "refitting the autoencoder: epoch {}/{}, held-out ‖θ−θ̂‖² {:.2}",
+            self.epoch, self.max_epochs, self.test_loss
+        )
+    }
 }
 
 /// Trains `ae` on `data` (one policy per row) with a fresh Adam optimiser, returning the
@@ -340,6 +350,18 @@ mod tests {
         assert!(worst < 1e-5, "max |J_analytic - J_autodiff| = {worst}");
     }
 
+    /// The tests' schedule: batch 64, no early stop within `max_epochs`, 30% held out.
+    fn schedule(learning_rate: f64, max_epochs: u64) -> TrainConfig {
+        TrainConfig {
+            learning_rate,
+            max_epochs,
+            batch_size: 64,
+            window: 100,
+            stop_slope: 0.0,
+            test_share: 0.3,
+        }
+    }
+
     /// FNV-1a over the bits of every weight.
     fn weights_fingerprint(ae: &Autoencoder) -> u64 {
         ae.flat_weights()
@@ -357,14 +379,7 @@ mod tests {
     fn a_refit_s_bits_are_pinned() {
         let data = manifold_data(300, 7);
         let ae = Autoencoder::new(60, 32, 3, &mut stream(3, Stream::Manifold));
-        let config = TrainConfig {
-            learning_rate: 1e-3,
-            max_epochs: 25,
-            batch_size: 64,
-            window: 100,
-            stop_slope: 0.0,
-            test_share: 0.3,
-        };
+        let config = schedule(1e-3, 25);
         let (trained, report) = train(&ae, &data, &config, &mut stream(3, Stream::Manifold));
         assert_eq!(report.epochs, 25);
         assert_eq!(
@@ -388,14 +403,7 @@ mod tests {
     fn a_watched_refit_reports_every_epoch_and_trains_the_same() {
         let data = manifold_data(200, 5);
         let ae = Autoencoder::new(60, 16, 3, &mut stream(4, Stream::Manifold));
-        let config = TrainConfig {
-            learning_rate: 1e-3,
-            max_epochs: 12,
-            batch_size: 64,
-            window: 100,
-            stop_slope: 0.0,
-            test_share: 0.3,
-        };
+        let config = schedule(1e-3, 12);
         let mut seen = Vec::new();
         let watched = train_watched(
             &ae,
@@ -460,14 +468,7 @@ mod tests {
     fn held_out_error_falls_on_a_planted_manifold_and_is_deterministic() {
         let data = manifold_data(600, 4);
         let ae = Autoencoder::new(60, 32, 3, &mut stream(1, Stream::Manifold));
-        let config = TrainConfig {
-            learning_rate: 3e-3,
-            max_epochs: 60,
-            batch_size: 64,
-            window: 100,
-            stop_slope: 0.0,
-            test_share: 0.3,
-        };
+        let config = schedule(3e-3, 60);
         let (trained, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
         let first = report.test_curve[0];
         let last = report.test_loss;

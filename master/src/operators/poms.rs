@@ -97,16 +97,11 @@ impl LearnedManifold {
 
     /// Refits on every elite of the archive; `None` if it holds fewer than two.
     pub fn refit(&mut self, archive: &GridArchive, rng: &mut ChaCha8Rng) -> Option<RefitReport> {
-        let cells: Vec<usize> = archive
+        let (cells, data): (Vec<usize>, Vec<Vec<f32>>) = archive
             .filled_cells()
             .iter()
-            .copied()
-            .filter(|c| archive.get(*c).is_some())
-            .collect();
-        let data: Vec<Vec<f32>> = cells
-            .iter()
-            .filter_map(|c| archive.get(*c).map(|e| e.params.clone()))
-            .collect();
+            .filter_map(|c| archive.get(*c).map(|e| (*c, e.params.clone())))
+            .unzip();
         if data.len() < 2 {
             return None;
         }
