@@ -3,6 +3,8 @@
 //! - [`autoencoder`]: the paper's AE (plain-Rust weights, encode/decode, analytic decoder
 //!   Jacobian) and [`train`] (burn, ndarray + autodiff);
 //! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
+//! - [`backprop`]: a minibatch's loss and gradients as burn's autodiff computes them, for
+//!   [`train`];
 //! - [`pca`]: the linear alternative with the same interface;
 //! - [`linalg`]: Cholesky with a documented jitter and friends;
 //! - here: the [`Manifold`] interface and the Jacobian-scaled latent sampling of PoMS.
@@ -20,6 +22,7 @@
 
 pub mod adam;
 pub mod autoencoder;
+pub mod backprop;
 pub mod linalg;
 pub mod pca;
 pub mod train;

@@ -1,23 +1,27 @@
-//! Training the autoencoder with burn (ndarray backend, autodiff).
+//! Training the autoencoder: burn's arithmetic (ndarray backend, autodiff), without its graph.
 //!
-//! burn computes each minibatch's loss and its gradients; the weights themselves live in
-//! plain vectors (the [`Dense`] layers) and are updated by [`Adam`] (burn's formula in one
-//! fused pass, bit-identical to burn's optimiser); the held-out loss of every epoch runs on
-//! the plain ndarray device, which records no graph. burn-ndarray is built without its
-//! `multi-threads` feature (the workspace disables default features) and matrixmultiply
-//! without threading, so every reduction runs in a fixed order on the calling thread: a
-//! refit is a pure function of the archive, the previous weights and the Manifold random
-//! stream, and the test `a_refit_s_bits_are_pinned` guards its bits.
+//! A minibatch's loss and gradients are those burn's autodiff computes, produced by
+//! [`loss_and_gradients`] without recording a graph (test `matches_burn_autodiff_to_the_bit`
+//! runs both side by side); the weights live in plain vectors (the [`Dense`] layers) and are
+//! updated by [`Adam`] (burn's formula in one fused pass, bit-identical to burn's
+//! optimiser); the held-out loss of every epoch runs on burn's plain ndarray device. Nothing
+//! is threaded (burn-ndarray without `multi-threads`, matrixmultiply without threading), so
+//! every reduction runs in a fixed order: a refit is a pure function of the archive, the
+//! previous weights and the Manifold random stream, and the test `a_refit_s_bits_are_pinned`
+//! guards its bits.
 
 use std::ops::ControlFlow;
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::tensor::activation::elu;
-use burn::tensor::{Device, Gradients, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use ndarray::Array2;
 
 use super::adam::Adam;
 use super::autoencoder::{Autoencoder, Dense, inference_device};
+use super::backprop::loss_and_gradients;
 use crate::rng::ChaCha8Rng;
 
 /// Training schedule of one refit.
@@ -111,10 +115,16 @@ fn layers_of(ae: &Autoencoder) -> [Dense; 4] {
     ]
 }
 
-/// The gradient of every weight and bias of `net`, in [`Autoencoder::flat_weights`] order,
+/// The gradient of every weight and bias of `net` after burn's `backward`, in
+/// [`Autoencoder::flat_weights`] order (the reference [`loss_and_gradients`] is held to),
 /// taken out of `grads` (taking them, rather than reading, lets burn hand over its buffers
 /// without a copy).
-fn layer_gradients(net: &Net, layers: &[Dense; 4], grads: &mut Gradients) -> Vec<Vec<f32>> {
+#[cfg(test)]
+fn layer_gradients(
+    net: &Net,
+    layers: &[Dense; 4],
+    grads: &mut burn::tensor::Gradients,
+) -> Vec<Vec<f32>> {
     let linears = [
         &net.enc_hidden,
         &net.enc_latent,
@@ -136,10 +146,22 @@ fn layer_gradients(net: &Net, layers: &[Dense; 4], grads: &mut Gradients) -> Vec
 
 /// A taken gradient as a vector; every parameter takes part in the loss, so a missing one
 /// would be a zero gradient.
+#[cfg(test)]
 fn gradient_vec<const D: usize>(gradient: Option<Tensor<D>>, len: usize) -> Vec<f32> {
     gradient
         .and_then(|g| g.into_data().try_into_vec::<f32>().ok())
         .unwrap_or_else(|| vec![0.0; len])
+}
+
+/// The rows `rows` of `data` as one standard-layout array.
+fn rows_array(data: &[Vec<f32>], rows: &[usize]) -> Array2<f32> {
+    let width = data.first().map_or(0, Vec::len);
+    let mut flat = Vec::with_capacity(rows.len() * width);
+    for r in rows {
+        flat.extend_from_slice(&data[*r]);
+    }
+    Array2::from_shape_vec((rows.len(), width), flat)
+        .unwrap_or_else(|_| unreachable!("every policy has the archive's parameter count"))
 }
 
 fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
@@ -226,7 +248,6 @@ pub fn train_watched(
     rng: &mut ChaCha8Rng,
     on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
 ) -> (Autoencoder, TrainReport) {
-    let device = device();
     let n = data.len();
     let mut order: Vec<usize> = (0..n).collect();
     shuffle(&mut order, rng);
@@ -251,10 +272,9 @@ pub fn train_watched(
         shuffle(&mut train_rows, rng);
         let mut epoch_loss = 0.0;
         for batch in train_rows.chunks(config.batch_size.max(1)) {
-            let net = net_of(&layers, &device);
-            let l = loss(&net, rows_tensor(data, batch, &device));
-            epoch_loss += scalar(l.clone().detach()) * batch.len() as f64;
-            let gradients = layer_gradients(&net, &layers, &mut l.backward());
+            let x = rows_array(data, batch);
+            let (loss, gradients) = loss_and_gradients(&layers, x.view());
+            epoch_loss += f64::from(loss) * batch.len() as f64;
             let mut params: Vec<&mut [f32]> = layers
                 .iter_mut()
                 .flat_map(|Dense { weight, bias, .. }| [&mut weight[..], &mut bias[..]])
@@ -397,6 +417,51 @@ mod tests {
             report.test_loss,
             report.train_curve[24]
         );
+    }
+
+    /// The hand-written backward pass is burn autodiff's arithmetic: the loss and every
+    /// gradient agree to the bit, for full, partial and one-row minibatches, with and
+    /// without negative pre-activations (both ELU branches), at the paper's layer sizes and
+    /// at the small test sizes.
+    #[test]
+    fn matches_burn_autodiff_to_the_bit() {
+        let cases = [(60, 32, 3, [64, 17, 1]), (1635, 100, 50, [64, 33, 2])];
+        for (seed, (p, h, m, batches)) in cases.into_iter().enumerate() {
+            let ae = Autoencoder::new(p, h, m, &mut stream(seed as u64, Stream::Manifold));
+            let layers = layers_of(&ae);
+            let mut rng = stream(seed as u64 + 10, Stream::Operator);
+            for rows in batches {
+                let data: Vec<Vec<f32>> = (0..rows)
+                    .map(|_| (0..p).map(|_| StandardNormal.sample(&mut rng)).collect())
+                    .collect();
+                let all: Vec<usize> = (0..rows).collect();
+                let device = device();
+                let net = net_of(&layers, &device);
+                let l = loss(&net, rows_tensor(&data, &all, &device));
+                let burn_loss = scalar(l.clone().detach()) as f32;
+                let burn_gradients = layer_gradients(&net, &layers, &mut l.backward());
+                let (ours, gradients) = loss_and_gradients(&layers, rows_array(&data, &all).view());
+                assert_eq!(
+                    ours.to_bits(),
+                    burn_loss.to_bits(),
+                    "loss, P = {p}, {rows} rows"
+                );
+                for (i, (a, b)) in gradients.iter().zip(&burn_gradients).enumerate() {
+                    assert_eq!(a.len(), b.len());
+                    let differing = a
+                        .iter()
+                        .zip(b)
+                        .filter(|(x, y)| x.to_bits() != y.to_bits())
+                        .count();
+                    assert_eq!(
+                        differing,
+                        0,
+                        "tensor {i}, P = {p}, {rows} rows: {differing} of {} differ",
+                        a.len()
+                    );
+                }
+            }
+        }
     }
 
     #[test]
