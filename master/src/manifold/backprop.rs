@@ -13,9 +13,12 @@
 //! its results do not depend on the operands' layout).
 
 use ndarray::linalg::general_mat_mul;
-use ndarray::{Array1, Array2, ArrayView2, Axis};
+use std::sync::Arc;
+
+use ndarray::{Array1, Array2, ArrayView2, Axis, s};
 
 use super::autoencoder::Dense;
+use super::helper::Helper;
 
 /// `a · b` exactly as burn-ndarray's matmul computes it (a zeroed output, α = 1, β = 0).
 fn product(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>) -> Array2<f32> {
@@ -72,10 +75,25 @@ fn layer_gradients(input: ArrayView2<'_, f32>, grad: &Array2<f32>) -> (Vec<f32>,
     (weight.into_raw_vec_and_offset().0, bias.to_vec())
 }
 
-/// The loss `Σ‖D(E(x)) − x‖² / rows` of the minibatch `x` (one policy per row, standard
-/// layout) and its gradient for every weight and bias of `layers` (encoder hidden,
-/// bottleneck, decoder hidden, output), in [`super::Autoencoder::flat_weights`] order.
-pub fn loss_and_gradients(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> (f32, Vec<Vec<f32>>) {
+/// What the weight gradients of a minibatch need, computed row by row: each layer's input
+/// and the gradient at each layer's output, and the squared errors. Every row depends only
+/// on its own policy, so passes over parts of a minibatch, stacked, are the pass over the
+/// whole (same bits).
+#[derive(Debug)]
+struct RowPass {
+    h_1: Array2<f32>,
+    z: Array2<f32>,
+    h_3: Array2<f32>,
+    grad_out: Array2<f32>,
+    grad_pre_3: Array2<f32>,
+    grad_z: Array2<f32>,
+    grad_pre_1: Array2<f32>,
+    squared: Array2<f32>,
+}
+
+/// Forward through the AE and back to the first layer's output, for the rows `x`;
+/// `batch_rows` is the whole minibatch's row count (the loss is a mean over it).
+fn row_pass(layers: &[Dense; 4], x: ArrayView2<'_, f32>, batch_rows: usize) -> RowPass {
     let [enc_hidden, enc_latent, dec_hidden, dec_out] = layers;
     let pre_1 = affine(x, enc_hidden);
     let (h_1, exp_1) = elu(&pre_1);
@@ -85,34 +103,147 @@ pub fn loss_and_gradients(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> (f32, 
     let y = affine(h_3.view(), dec_out);
     let diff = y - x;
     let squared = &diff * &diff;
-    let rows = x.nrows() as f32;
-    let loss = squared.sum() / rows;
 
     // d loss / d squared = 1 · (1 / rows); the product rule for diff · diff adds the two
     // equal halves.
-    let seed = 1.0f32 * (1.0 / rows);
-    let mut grad = diff.mapv(|d| (1.0 * seed) * d);
-    grad.mapv_inplace(|half| half + half);
-    let (dec_out_w, dec_out_b) = layer_gradients(h_3.view(), &grad);
-    let grad = product(grad.view(), weight_view(dec_out).t());
-    let grad = elu_backward(&grad, &pre_3, &exp_3);
-    let (dec_hidden_w, dec_hidden_b) = layer_gradients(z.view(), &grad);
-    let grad = product(grad.view(), weight_view(dec_hidden).t());
-    let (enc_latent_w, enc_latent_b) = layer_gradients(h_1.view(), &grad);
-    let grad = product(grad.view(), weight_view(enc_latent).t());
-    let grad = elu_backward(&grad, &pre_1, &exp_1);
-    let (enc_hidden_w, enc_hidden_b) = layer_gradients(x, &grad);
-    (
-        loss,
-        vec![
-            enc_hidden_w,
-            enc_hidden_b,
-            enc_latent_w,
-            enc_latent_b,
-            dec_hidden_w,
-            dec_hidden_b,
-            dec_out_w,
-            dec_out_b,
-        ],
-    )
+    let seed = 1.0f32 * (1.0 / batch_rows as f32);
+    let mut grad_out = diff.mapv(|d| (1.0 * seed) * d);
+    grad_out.mapv_inplace(|half| half + half);
+    let grad_h_3 = product(grad_out.view(), weight_view(dec_out).t());
+    let grad_pre_3 = elu_backward(&grad_h_3, &pre_3, &exp_3);
+    let grad_z = product(grad_pre_3.view(), weight_view(dec_hidden).t());
+    let grad_h_1 = product(grad_z.view(), weight_view(enc_latent).t());
+    let grad_pre_1 = elu_backward(&grad_h_1, &pre_1, &exp_1);
+    RowPass {
+        h_1,
+        z,
+        h_3,
+        grad_out,
+        grad_pre_3,
+        grad_z,
+        grad_pre_1,
+        squared,
+    }
+}
+
+impl RowPass {
+    /// The pass over `first`'s rows followed by `second`'s.
+    fn stack(first: Self, second: Self) -> Self {
+        let rows = |a: Array2<f32>, b: Array2<f32>| {
+            ndarray::concatenate(Axis(0), &[a.view(), b.view()])
+                .unwrap_or_else(|_| unreachable!("both parts have every layer's width"))
+        };
+        Self {
+            h_1: rows(first.h_1, second.h_1),
+            z: rows(first.z, second.z),
+            h_3: rows(first.h_3, second.h_3),
+            grad_out: rows(first.grad_out, second.grad_out),
+            grad_pre_3: rows(first.grad_pre_3, second.grad_pre_3),
+            grad_z: rows(first.grad_z, second.grad_z),
+            grad_pre_1: rows(first.grad_pre_1, second.grad_pre_1),
+            squared: rows(first.squared, second.squared),
+        }
+    }
+
+    /// The minibatch loss and the three smaller layers' gradients, in
+    /// [`super::Autoencoder::flat_weights`] order from the bottleneck on (the first layer's,
+    /// the largest, is computed apart).
+    fn loss_and_later_gradients(&self) -> (f32, [Vec<f32>; 6]) {
+        let loss = self.squared.sum() / self.squared.nrows() as f32;
+        let (enc_latent_w, enc_latent_b) = layer_gradients(self.h_1.view(), &self.grad_z);
+        let (dec_hidden_w, dec_hidden_b) = layer_gradients(self.z.view(), &self.grad_pre_3);
+        let (dec_out_w, dec_out_b) = layer_gradients(self.h_3.view(), &self.grad_out);
+        (
+            loss,
+            [
+                enc_latent_w,
+                enc_latent_b,
+                dec_hidden_w,
+                dec_hidden_b,
+                dec_out_w,
+                dec_out_b,
+            ],
+        )
+    }
+}
+
+/// (D(E(x)) − x)², element by element, for the rows `x` (burn's forward on its plain
+/// device computes the same values).
+fn squared_errors(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> Array2<f32> {
+    let [enc_hidden, enc_latent, dec_hidden, dec_out] = layers;
+    let (h_1, _) = elu(&affine(x, enc_hidden));
+    let z = affine(h_1.view(), enc_latent);
+    let (h_3, _) = elu(&affine(z.view(), dec_hidden));
+    let diff = affine(h_3.view(), dec_out) - x;
+    &diff * &diff
+}
+
+/// The mean over the rows of `x` of ‖D(E(x)) − x‖², as burn's `sum` then `div_scalar`
+/// compute it: the squared errors of the first half of the rows here and of the second
+/// half on `helper`, stacked, then one sum over all of them.
+pub fn mean_loss_on_two<'scope>(
+    helper: &Helper<'scope>,
+    layers: &Arc<[Dense; 4]>,
+    x: &Arc<Array2<f32>>,
+) -> f32 {
+    let rows = x.nrows();
+    let half = rows.div_ceil(2);
+    let (shared, part) = (Arc::clone(layers), Arc::clone(x));
+    let second = helper.run(move || squared_errors(&shared, part.slice(s![half.., ..])));
+    let first = squared_errors(layers, x.slice(s![..half, ..]));
+    let second = second
+        .wait()
+        .unwrap_or_else(|| squared_errors(layers, x.slice(s![half.., ..])));
+    let all = ndarray::concatenate(Axis(0), &[first.view(), second.view()])
+        .unwrap_or_else(|_| unreachable!("both halves are P wide"));
+    all.sum() / rows.max(1) as f32
+}
+
+/// Every gradient in [`super::Autoencoder::flat_weights`] order.
+fn flat(first: (Vec<f32>, Vec<f32>), later: [Vec<f32>; 6]) -> Vec<Vec<f32>> {
+    let mut out = Vec::with_capacity(8);
+    out.push(first.0);
+    out.push(first.1);
+    out.extend(later);
+    out
+}
+
+/// The loss `Σ‖D(E(x)) − x‖² / rows` of the minibatch `x` (one policy per row, standard
+/// layout) and its gradient for every weight and bias of `layers` (encoder hidden,
+/// bottleneck, decoder hidden, output), in [`super::Autoencoder::flat_weights`] order.
+pub fn loss_and_gradients(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> (f32, Vec<Vec<f32>>) {
+    let pass = row_pass(layers, x, x.nrows());
+    let first = layer_gradients(x, &pass.grad_pre_1);
+    let (loss, later) = pass.loss_and_later_gradients();
+    (loss, flat(first, later))
+}
+
+/// [`loss_and_gradients`] with the work split between this thread and `helper`, with the
+/// same bits: the row pass over the first half of the rows here and the second half there,
+/// then the first layer's gradient here and the others there (each product still runs over
+/// the whole minibatch, in one call, as on one thread).
+pub fn loss_and_gradients_on_two<'scope>(
+    helper: &Helper<'scope>,
+    layers: &Arc<[Dense; 4]>,
+    x: Arc<Array2<f32>>,
+) -> (f32, Vec<Vec<f32>>) {
+    let rows = x.nrows();
+    let half = rows.div_ceil(2);
+    if half == rows {
+        return loss_and_gradients(layers, x.view());
+    }
+    let (shared, part) = (Arc::clone(layers), Arc::clone(&x));
+    let second = helper.run(move || row_pass(&shared, part.slice(s![half.., ..]), rows));
+    let first = row_pass(layers, x.slice(s![..half, ..]), rows);
+    let second = second
+        .wait()
+        .unwrap_or_else(|| row_pass(layers, x.slice(s![half.., ..]), rows));
+    let pass = Arc::new(RowPass::stack(first, second));
+    let shared = Arc::clone(&pass);
+    let later = helper.run(move || shared.loss_and_later_gradients());
+    let first = layer_gradients(x.view(), &pass.grad_pre_1);
+    let (loss, later) = later
+        .wait()
+        .unwrap_or_else(|| pass.loss_and_later_gradients());
+    (loss, flat(first, later))
 }

@@ -4,7 +4,7 @@
 //!   Jacobian) and [`train`] (burn, ndarray + autodiff);
 //! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
 //! - [`backprop`]: a minibatch's loss and gradients as burn's autodiff computes them, for
-//!   [`train`];
+//!   [`train`], on one thread or split over two ([`helper`]) with the same bits;
 //! - [`pca`]: the linear alternative with the same interface;
 //! - [`linalg`]: Cholesky with a documented jitter and friends;
 //! - here: the [`Manifold`] interface and the Jacobian-scaled latent sampling of PoMS.
@@ -23,6 +23,7 @@
 pub mod adam;
 pub mod autoencoder;
 pub mod backprop;
+pub mod helper;
 pub mod linalg;
 pub mod pca;
 pub mod train;

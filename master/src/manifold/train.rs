@@ -11,6 +11,7 @@
 //! guards its bits.
 
 use std::ops::ControlFlow;
+use std::sync::Arc;
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
@@ -20,8 +21,9 @@ use burn::tensor::{Device, Tensor, TensorData};
 use ndarray::Array2;
 
 use super::adam::Adam;
-use super::autoencoder::{Autoencoder, Dense, inference_device};
-use super::backprop::loss_and_gradients;
+use super::autoencoder::{Autoencoder, Dense};
+use super::backprop::{loss_and_gradients_on_two, mean_loss_on_two};
+use super::helper::Helper;
 use crate::rng::ChaCha8Rng;
 
 /// Training schedule of one refit.
@@ -65,6 +67,7 @@ struct Net {
 }
 
 impl Net {
+    #[cfg(test)]
     fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let h = elu(self.enc_hidden.forward(x), 1.0);
         let z = self.enc_latent.forward(h);
@@ -164,6 +167,7 @@ fn rows_array(data: &[Vec<f32>], rows: &[usize]) -> Array2<f32> {
         .unwrap_or_else(|_| unreachable!("every policy has the archive's parameter count"))
 }
 
+#[cfg(test)]
 fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
     let width = data.first().map_or(0, Vec::len);
     let mut flat = Vec::with_capacity(rows.len() * width);
@@ -174,12 +178,14 @@ fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> 
 }
 
 /// Mean over rows of the squared L2 reconstruction error.
+#[cfg(test)]
 fn loss(net: &Net, x: Tensor<2>) -> Tensor<1> {
     let rows = x.dims()[0].max(1);
     let diff = net.forward(x.clone()) - x;
     (diff.clone() * diff).sum().div_scalar(rows as f64)
 }
 
+#[cfg(test)]
 fn scalar(t: Tensor<1>) -> f64 {
     t.into_data()
         .try_into_vec::<f32>()
@@ -258,48 +264,48 @@ pub fn train_watched(
     if train_rows.is_empty() {
         train_rows = test_rows.to_vec();
     }
-    // The held-out loss needs no gradients: it runs on the plain device (same kernels, so
-    // the same bits as on the autodiff one, without recording a graph).
-    let plain = inference_device();
-    let test = rows_tensor(data, test_rows, &plain);
+    let test = Arc::new(rows_array(data, test_rows));
 
-    let mut layers = layers_of(ae);
+    let mut layers = Arc::new(layers_of(ae));
     let mut optimiser = Adam::new(0.9, 0.999, 1e-8);
     let mut curve = Vec::new();
     let mut train_curve = Vec::new();
     let mut epochs = 0;
-    while epochs < config.max_epochs {
-        shuffle(&mut train_rows, rng);
-        let mut epoch_loss = 0.0;
-        for batch in train_rows.chunks(config.batch_size.max(1)) {
-            let x = rows_array(data, batch);
-            let (loss, gradients) = loss_and_gradients(&layers, x.view());
-            epoch_loss += f64::from(loss) * batch.len() as f64;
-            let mut params: Vec<&mut [f32]> = layers
-                .iter_mut()
-                .flat_map(|Dense { weight, bias, .. }| [&mut weight[..], &mut bias[..]])
-                .collect();
-            let gradients: Vec<&[f32]> = gradients.iter().map(Vec::as_slice).collect();
-            optimiser.step(config.learning_rate, &mut params, &gradients);
+    std::thread::scope(|scope| {
+        let helper = Helper::start(scope);
+        while epochs < config.max_epochs {
+            shuffle(&mut train_rows, rng);
+            let mut epoch_loss = 0.0;
+            for batch in train_rows.chunks(config.batch_size.max(1)) {
+                let x = Arc::new(rows_array(data, batch));
+                let (loss, gradients) = loss_and_gradients_on_two(&helper, &layers, x);
+                epoch_loss += f64::from(loss) * batch.len() as f64;
+                // The helper has dropped its handle on the weights: updated in place.
+                let mut params: Vec<&mut [f32]> = Arc::make_mut(&mut layers)
+                    .iter_mut()
+                    .flat_map(|Dense { weight, bias, .. }| [&mut weight[..], &mut bias[..]])
+                    .collect();
+                let gradients: Vec<&[f32]> = gradients.iter().map(Vec::as_slice).collect();
+                optimiser.step(config.learning_rate, &mut params, &gradients);
+            }
+            train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
+            epochs += 1;
+            curve.push(f64::from(mean_loss_on_two(&helper, &layers, &test)));
+            let heard = on_epoch(EpochProgress {
+                epoch: epochs,
+                max_epochs: config.max_epochs,
+                test_loss: curve[curve.len() - 1],
+            });
+            if heard.is_break()
+                || (curve.len() >= config.window.max(2)
+                    && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope)
+            {
+                break;
+            }
         }
-        train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
-        epochs += 1;
-        curve.push(scalar(loss(&net_of(&layers, &plain), test.clone())));
-        let heard = on_epoch(EpochProgress {
-            epoch: epochs,
-            max_epochs: config.max_epochs,
-            test_loss: curve[curve.len() - 1],
-        });
-        if heard.is_break() {
-            break;
-        }
-        if curve.len() >= config.window.max(2)
-            && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope
-        {
-            break;
-        }
-    }
-    let [enc_hidden, enc_latent, dec_hidden, dec_out] = layers;
+    });
+    let [enc_hidden, enc_latent, dec_hidden, dec_out] =
+        Arc::try_unwrap(layers).unwrap_or_else(|shared| (*shared).clone());
     let trained = Autoencoder::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out);
     let report = TrainReport {
         epochs,
@@ -440,25 +446,29 @@ mod tests {
                 let l = loss(&net, rows_tensor(&data, &all, &device));
                 let burn_loss = scalar(l.clone().detach()) as f32;
                 let burn_gradients = layer_gradients(&net, &layers, &mut l.backward());
-                let (ours, gradients) = loss_and_gradients(&layers, rows_array(&data, &all).view());
-                assert_eq!(
-                    ours.to_bits(),
-                    burn_loss.to_bits(),
-                    "loss, P = {p}, {rows} rows"
-                );
-                for (i, (a, b)) in gradients.iter().zip(&burn_gradients).enumerate() {
-                    assert_eq!(a.len(), b.len());
-                    let differing = a
-                        .iter()
-                        .zip(b)
-                        .filter(|(x, y)| x.to_bits() != y.to_bits())
-                        .count();
-                    assert_eq!(
-                        differing,
-                        0,
-                        "tensor {i}, P = {p}, {rows} rows: {differing} of {} differ",
-                        a.len()
-                    );
+                let x = rows_array(&data, &all);
+                let one = crate::manifold::backprop::loss_and_gradients(&layers, x.view());
+                let shared = Arc::new(layers.clone());
+                let two = std::thread::scope(|scope| {
+                    loss_and_gradients_on_two(&Helper::start(scope), &shared, Arc::new(x))
+                });
+                for (way, (ours, gradients)) in [("one thread", one), ("two threads", two)] {
+                    let case = format!("{way}, P = {p}, {rows} rows");
+                    assert_eq!(ours.to_bits(), burn_loss.to_bits(), "loss, {case}");
+                    for (i, (a, b)) in gradients.iter().zip(&burn_gradients).enumerate() {
+                        assert_eq!(a.len(), b.len());
+                        let differing = a
+                            .iter()
+                            .zip(b)
+                            .filter(|(x, y)| x.to_bits() != y.to_bits())
+                            .count();
+                        assert_eq!(
+                            differing,
+                            0,
+                            "tensor {i}, {case}: {differing} of {} differ",
+                            a.len()
+                        );
+                    }
                 }
             }
         }
