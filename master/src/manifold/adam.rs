@@ -4,9 +4,10 @@
 //! tensor the size of the parameters: on the AE's 330,000 parameters that was 1.2 ms, 40%
 //! of a training step. Here the same f32 operations run in the same order in one pass
 //! (0.3 ms), so the results are bit-identical to burn's (the test
-//! `matches_burn_adam_to_the_bit` holds this). It runs on the calling thread: splitting it
-//! over two threads was slower on the 2-core VM measured, where waking the second core
-//! costs more than half of the pass.
+//! `matches_burn_adam_to_the_bit` holds this). A refit hands one of its two large tensors'
+//! updates to its helper thread ([`Adam::step_on_two`]), which leaves every bit as it is.
+
+use super::helper::Helper;
 
 /// Adam's hyperparameters and its per-tensor moments.
 #[derive(Debug, Clone)]
@@ -47,24 +48,24 @@ impl Adam {
         }
     }
 
-    /// One update of every tensor in `params` with its gradient in `grads` (same order and
-    /// lengths at every call).
-    pub fn step(&mut self, learning_rate: f64, params: &mut [&mut [f32]], grads: &[&[f32]]) {
-        assert_eq!(
-            params.len(),
-            grads.len(),
-            "one gradient per parameter tensor"
-        );
+    /// Starts the next step for tensors of the sizes of `grads`: the scalars every tensor's
+    /// update in this step uses.
+    fn begin_step(&mut self, learning_rate: f64, grads: &[impl AsRef<[f32]>]) -> StepScalars {
         let first = self.moments.is_empty();
         if first {
             self.moments = grads
                 .iter()
-                .map(|g| (vec![0.0; g.len()], vec![0.0; g.len()]))
+                .map(|g| (vec![0.0; g.as_ref().len()], vec![0.0; g.as_ref().len()]))
                 .collect();
         }
+        assert_eq!(
+            self.moments.len(),
+            grads.len(),
+            "one gradient per parameter tensor"
+        );
         self.time += 1;
         let bias_correction_2 = (1.0 - self.beta_2.powi(self.time)).sqrt();
-        let scalars = StepScalars {
+        StepScalars {
             beta_1: self.beta_1,
             beta_2: self.beta_2,
             one_minus_beta_1: 1.0 - self.beta_1,
@@ -74,11 +75,66 @@ impl Adam {
             // burn converts the f64 learning rate to the tensor's element type.
             learning_rate: learning_rate as f32,
             first,
-        };
+        }
+    }
+
+    /// One update of every tensor in `params` with its gradient in `grads` (same order and
+    /// lengths at every call).
+    pub fn step(&mut self, learning_rate: f64, params: &mut [&mut [f32]], grads: &[&[f32]]) {
+        assert_eq!(
+            params.len(),
+            grads.len(),
+            "one gradient per parameter tensor"
+        );
+        let scalars = self.begin_step(learning_rate, grads);
         for ((param, grad), (m, v)) in params.iter_mut().zip(grads).zip(&mut self.moments) {
             assert_eq!(param.len(), grad.len(), "a gradient the size of its tensor");
             update(scalars, param, grad, m, v);
         }
+    }
+
+    /// [`Adam::step`] with tensor `offloaded` updated on `helper` while this thread updates
+    /// the others. Every element's update is independent of the others, so the bits are
+    /// those of [`Adam::step`].
+    pub fn step_on_two<'scope>(
+        &mut self,
+        helper: &Helper<'scope>,
+        learning_rate: f64,
+        params: &mut [&mut Vec<f32>],
+        mut grads: Vec<Vec<f32>>,
+        offloaded: usize,
+    ) {
+        assert_eq!(
+            params.len(),
+            grads.len(),
+            "one gradient per parameter tensor"
+        );
+        let scalars = self.begin_step(learning_rate, &grads);
+        // Ownership goes to the helper and comes back: no copies.
+        let grad = std::mem::take(&mut grads[offloaded]);
+        let mut param = std::mem::take(&mut *params[offloaded]);
+        let (mut m, mut v) = std::mem::take(&mut self.moments[offloaded]);
+        assert_eq!(param.len(), grad.len(), "a gradient the size of its tensor");
+        let pending = helper.run(move || {
+            update(scalars, &mut param, &grad, &mut m, &mut v);
+            (param, m, v)
+        });
+        for (i, ((param, grad), (m, v))) in params
+            .iter_mut()
+            .zip(&grads)
+            .zip(&mut self.moments)
+            .enumerate()
+        {
+            if i != offloaded {
+                assert_eq!(param.len(), grad.len(), "a gradient the size of its tensor");
+                update(scalars, param, grad, m, v);
+            }
+        }
+        let Some((param, m, v)) = pending.wait() else {
+            panic!("the refit helper thread panicked during an Adam update");
+        };
+        *params[offloaded] = param;
+        self.moments[offloaded] = (m, v);
     }
 }
 
@@ -118,6 +174,47 @@ mod tests {
         (0..n)
             .map(|i| ((((i + offset) * 7919) % 1000) as f32 / 1000.0 - 0.5) * scale)
             .collect()
+    }
+
+    #[test]
+    fn a_step_on_two_threads_is_a_step_on_one() {
+        let sizes = [300usize, 7, 500];
+        let mut one: Vec<Vec<f32>> = sizes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| values(*n, 0.1, i))
+            .collect();
+        let mut two = one.clone();
+        let (mut adam_one, mut adam_two) =
+            (Adam::new(0.9, 0.999, 1e-8), Adam::new(0.9, 0.999, 1e-8));
+        std::thread::scope(|scope| {
+            let helper = Helper::start(scope);
+            for step in 0..4 {
+                let grads: Vec<Vec<f32>> = sizes
+                    .iter()
+                    .enumerate()
+                    .map(|(i, n)| values(*n, 1.0, 31 * step + i))
+                    .collect();
+                let mut params: Vec<&mut [f32]> = one.iter_mut().map(|p| &mut p[..]).collect();
+                let slices: Vec<&[f32]> = grads.iter().map(Vec::as_slice).collect();
+                adam_one.step(1e-3, &mut params, &slices);
+                let mut params: Vec<&mut Vec<f32>> = two.iter_mut().collect();
+                adam_two.step_on_two(&helper, 1e-3, &mut params, grads, 2);
+            }
+        });
+        let bits =
+            |t: &[Vec<f32>]| -> Vec<u32> { t.iter().flatten().map(|v| v.to_bits()).collect() };
+        assert_eq!(bits(&one), bits(&two));
+        assert_ne!(
+            bits(&one),
+            bits(
+                &sizes
+                    .iter()
+                    .enumerate()
+                    .map(|(i, n)| values(*n, 0.1, i))
+                    .collect::<Vec<_>>()
+            )
+        );
     }
 
     #[test]

@@ -281,12 +281,12 @@ pub fn train_watched(
                 let (loss, gradients) = loss_and_gradients_on_two(&helper, &layers, x);
                 epoch_loss += f64::from(loss) * batch.len() as f64;
                 // The helper has dropped its handle on the weights: updated in place.
-                let mut params: Vec<&mut [f32]> = Arc::make_mut(&mut layers)
+                let mut params: Vec<&mut Vec<f32>> = Arc::make_mut(&mut layers)
                     .iter_mut()
-                    .flat_map(|Dense { weight, bias, .. }| [&mut weight[..], &mut bias[..]])
+                    .flat_map(|Dense { weight, bias, .. }| [weight, bias])
                     .collect();
-                let gradients: Vec<&[f32]> = gradients.iter().map(Vec::as_slice).collect();
-                optimiser.step(config.learning_rate, &mut params, &gradients);
+                // Tensor 6 is the output layer's weight, half of the parameters.
+                optimiser.step_on_two(&helper, config.learning_rate, &mut params, gradients, 6);
             }
             train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
             epochs += 1;
