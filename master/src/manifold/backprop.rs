@@ -13,6 +13,7 @@
 //! its results do not depend on the operands' layout).
 
 use ndarray::linalg::general_mat_mul;
+use std::borrow::Cow;
 use std::sync::Arc;
 
 use ndarray::{Array1, Array2, ArrayView2, Axis, s};
@@ -126,45 +127,55 @@ fn row_pass(layers: &[Dense; 4], x: ArrayView2<'_, f32>, batch_rows: usize) -> R
     }
 }
 
-impl RowPass {
-    /// The pass over `first`'s rows followed by `second`'s.
-    fn stack(first: Self, second: Self) -> Self {
-        let rows = |a: Array2<f32>, b: Array2<f32>| {
-            ndarray::concatenate(Axis(0), &[a.view(), b.view()])
-                .unwrap_or_else(|_| unreachable!("both parts have every layer's width"))
-        };
-        Self {
-            h_1: rows(first.h_1, second.h_1),
-            z: rows(first.z, second.z),
-            h_3: rows(first.h_3, second.h_3),
-            grad_out: rows(first.grad_out, second.grad_out),
-            grad_pre_3: rows(first.grad_pre_3, second.grad_pre_3),
-            grad_z: rows(first.grad_z, second.grad_z),
-            grad_pre_1: rows(first.grad_pre_1, second.grad_pre_1),
-            squared: rows(first.squared, second.squared),
+/// A field of the row passes over the parts of a minibatch, over the whole minibatch (the
+/// parts' rows one after the other; borrowed when there is one part).
+fn whole(parts: &[RowPass], field: fn(&RowPass) -> &Array2<f32>) -> Cow<'_, Array2<f32>> {
+    match parts {
+        [one] => Cow::Borrowed(field(one)),
+        _ => {
+            let views: Vec<_> = parts.iter().map(|p| field(p).view()).collect();
+            Cow::Owned(
+                ndarray::concatenate(Axis(0), &views)
+                    .unwrap_or_else(|_| unreachable!("every part has every layer's width")),
+            )
         }
     }
+}
 
-    /// The minibatch loss and the three smaller layers' gradients, in
-    /// [`super::Autoencoder::flat_weights`] order from the bottleneck on (the first layer's,
-    /// the largest, is computed apart).
-    fn loss_and_later_gradients(&self) -> (f32, [Vec<f32>; 6]) {
-        let loss = self.squared.sum() / self.squared.nrows() as f32;
-        let (enc_latent_w, enc_latent_b) = layer_gradients(self.h_1.view(), &self.grad_z);
-        let (dec_hidden_w, dec_hidden_b) = layer_gradients(self.z.view(), &self.grad_pre_3);
-        let (dec_out_w, dec_out_b) = layer_gradients(self.h_3.view(), &self.grad_out);
-        (
-            loss,
-            [
-                enc_latent_w,
-                enc_latent_b,
-                dec_hidden_w,
-                dec_hidden_b,
-                dec_out_w,
-                dec_out_b,
-            ],
-        )
-    }
+/// The minibatch loss, Σ squared errors / rows, with burn's one `sum` over all of them.
+fn minibatch_loss(parts: &[RowPass]) -> f32 {
+    let squared = whole(parts, |p| &p.squared);
+    squared.sum() / squared.nrows() as f32
+}
+
+/// The first layer's gradients (the input `x` is the whole minibatch).
+fn first_gradients(parts: &[RowPass], x: ArrayView2<'_, f32>) -> (Vec<f32>, Vec<f32>) {
+    layer_gradients(x, &whole(parts, |p| &p.grad_pre_1))
+}
+
+/// The three later layers' gradients, in [`super::Autoencoder::flat_weights`] order from the
+/// bottleneck on.
+fn later_gradients(parts: &[RowPass]) -> [Vec<f32>; 6] {
+    let (enc_latent_w, enc_latent_b) = layer_gradients(
+        whole(parts, |p| &p.h_1).view(),
+        &whole(parts, |p| &p.grad_z),
+    );
+    let (dec_hidden_w, dec_hidden_b) = layer_gradients(
+        whole(parts, |p| &p.z).view(),
+        &whole(parts, |p| &p.grad_pre_3),
+    );
+    let (dec_out_w, dec_out_b) = layer_gradients(
+        whole(parts, |p| &p.h_3).view(),
+        &whole(parts, |p| &p.grad_out),
+    );
+    [
+        enc_latent_w,
+        enc_latent_b,
+        dec_hidden_w,
+        dec_hidden_b,
+        dec_out_w,
+        dec_out_b,
+    ]
 }
 
 /// (D(E(x)) − x)², element by element, for the rows `x` (burn's forward on its plain
@@ -212,16 +223,15 @@ fn flat(first: (Vec<f32>, Vec<f32>), later: [Vec<f32>; 6]) -> Vec<Vec<f32>> {
 /// layout) and its gradient for every weight and bias of `layers` (encoder hidden,
 /// bottleneck, decoder hidden, output), in [`super::Autoencoder::flat_weights`] order.
 pub fn loss_and_gradients(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> (f32, Vec<Vec<f32>>) {
-    let pass = row_pass(layers, x, x.nrows());
-    let first = layer_gradients(x, &pass.grad_pre_1);
-    let (loss, later) = pass.loss_and_later_gradients();
-    (loss, flat(first, later))
+    let parts = [row_pass(layers, x, x.nrows())];
+    let first = first_gradients(&parts, x);
+    (minibatch_loss(&parts), flat(first, later_gradients(&parts)))
 }
 
 /// [`loss_and_gradients`] with the work split between this thread and `helper`, with the
 /// same bits: the row pass over the first half of the rows here and the second half there,
-/// then the first layer's gradient here and the others there (each product still runs over
-/// the whole minibatch, in one call, as on one thread).
+/// then the first layer's gradient and the loss here and the other layers' there (each
+/// product still runs over the whole minibatch, in one call, as on one thread).
 pub fn loss_and_gradients_on_two<'scope>(
     helper: &Helper<'scope>,
     layers: &Arc<[Dense; 4]>,
@@ -238,12 +248,13 @@ pub fn loss_and_gradients_on_two<'scope>(
     let second = second
         .wait()
         .unwrap_or_else(|| row_pass(layers, x.slice(s![half.., ..]), rows));
-    let pass = Arc::new(RowPass::stack(first, second));
-    let shared = Arc::clone(&pass);
-    let later = helper.run(move || shared.loss_and_later_gradients());
-    let first = layer_gradients(x.view(), &pass.grad_pre_1);
-    let (loss, later) = later
-        .wait()
-        .unwrap_or_else(|| pass.loss_and_later_gradients());
+    // The helper stacks and multiplies what the three later layers need while this thread
+    // does the first layer (the other large product) and the loss.
+    let parts = Arc::new([first, second]);
+    let shared = Arc::clone(&parts);
+    let later = helper.run(move || later_gradients(&shared[..]));
+    let first = first_gradients(&parts[..], x.view());
+    let loss = minibatch_loss(&parts[..]);
+    let later = later.wait().unwrap_or_else(|| later_gradients(&parts[..]));
     (loss, flat(first, later))
 }
