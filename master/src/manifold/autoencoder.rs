@@ -2,9 +2,8 @@
 //!
 //! The weights live here as plain f32 arrays (Linear layout `[in, out]`, as burn stores
 //! them), so encoding, decoding and the decoder Jacobian at mutation time are plain Rust
-//! with no autodiff graph. Training copies them into a burn module on the ndarray backend
-//! with autodiff ([`super::train`]) and copies the result back, so weights carry over from
-//! one refit to the next.
+//! with no autodiff graph. Training ([`super::train`]) updates them in place with burn's
+//! autodiff arithmetic, so weights carry over from one refit to the next.
 
 // Dense linear algebra reads most clearly with explicit indices.
 #![allow(clippy::needless_range_loop)]

@@ -1,7 +1,7 @@
 //! Learned policy manifolds and sampling in their latent spaces.
 //!
 //! - [`autoencoder`]: the paper's AE (plain-Rust weights, encode/decode, analytic decoder
-//!   Jacobian) and [`train`] (burn, ndarray + autodiff);
+//!   Jacobian) and [`train`] (burn's ndarray + autodiff arithmetic);
 //! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
 //! - [`backprop`]: a minibatch's loss and gradients as burn's autodiff computes them, for
 //!   [`train`], on one thread or split over two ([`helper`]) with the same bits;
