@@ -9,13 +9,19 @@
 //! same order, so the loss and every gradient are burn's to the bit (test
 //! `matches_burn_autodiff_to_the_bit`). What it saves is burn's work around the arithmetic:
 //! recording and locking the graph, allocating every intermediate, and copying each
-//! transposed operand before a product (matrixmultiply reads strided operands directly, and
-//! its results do not depend on the operands' layout).
+//! transposed operand before a product (matrixmultiply reads strided operands directly; its
+//! results do not depend on the operands' layout, which the test checks too).
+//!
+//! Without burn's process-wide graph lock a second thread can help, and
+//! [`loss_and_gradients_on_two`] shares a step with the refit's [`Helper`] so that every
+//! number is still computed by one thread, in the same order: rows first (each row of the
+//! forward and backward pass depends only on its own policy), then the whole-batch weight
+//! products, one thread per layer group.
 
-use ndarray::linalg::general_mat_mul;
 use std::borrow::Cow;
 use std::sync::Arc;
 
+use ndarray::linalg::general_mat_mul;
 use ndarray::{Array1, Array2, ArrayView2, Axis, s};
 
 use super::autoencoder::Dense;

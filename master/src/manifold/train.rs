@@ -1,14 +1,15 @@
 //! Training the autoencoder: burn's arithmetic (ndarray backend, autodiff), without its graph.
 //!
 //! A minibatch's loss and gradients are those burn's autodiff computes, produced by
-//! [`loss_and_gradients`] without recording a graph (test `matches_burn_autodiff_to_the_bit`
+//! [`super::backprop`] without recording a graph (test `matches_burn_autodiff_to_the_bit`
 //! runs both side by side); the weights live in plain vectors (the [`Dense`] layers) and are
 //! updated by [`Adam`] (burn's formula in one fused pass, bit-identical to burn's
-//! optimiser); the held-out loss of every epoch runs on burn's plain ndarray device. Nothing
-//! is threaded (burn-ndarray without `multi-threads`, matrixmultiply without threading), so
-//! every reduction runs in a fixed order: a refit is a pure function of the archive, the
-//! previous weights and the Manifold random stream, and the test `a_refit_s_bits_are_pinned`
-//! guards its bits.
+//! optimiser); the held-out loss of every epoch is the same forward pass. The work of each
+//! step is shared with one [`Helper`] thread in a way that leaves every number computed by
+//! one thread in one order, and no product is split inside (burn-ndarray without
+//! `multi-threads`, matrixmultiply without threading): a refit is a pure function of the
+//! archive, the previous weights and the Manifold random stream, on any machine with the
+//! same kernels, and the test `a_refit_s_bits_are_pinned` guards its bits.
 
 use std::ops::ControlFlow;
 use std::sync::Arc;
@@ -285,7 +286,8 @@ pub fn train_watched(
                     .iter_mut()
                     .flat_map(|Dense { weight, bias, .. }| [weight, bias])
                     .collect();
-                // Tensor 6 is the output layer's weight, half of the parameters.
+                // Tensor 6 (flat_weights order) is the output layer's weight, half of the
+                // parameters; the caller updates the other half.
                 optimiser.step_on_two(&helper, config.learning_rate, &mut params, gradients, 6);
             }
             train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
@@ -449,9 +451,18 @@ mod tests {
                 let x = rows_array(&data, &all);
                 let one = crate::manifold::backprop::loss_and_gradients(&layers, x.view());
                 let shared = Arc::new(layers.clone());
-                let two = std::thread::scope(|scope| {
-                    loss_and_gradients_on_two(&Helper::start(scope), &shared, Arc::new(x))
+                let (two, held_out) = std::thread::scope(|scope| {
+                    let helper = Helper::start(scope);
+                    let x = Arc::new(x);
+                    let held_out = mean_loss_on_two(&helper, &shared, &x);
+                    (loss_and_gradients_on_two(&helper, &shared, x), held_out)
                 });
+                // The held-out loss is the same forward pass and sum.
+                assert_eq!(
+                    held_out.to_bits(),
+                    burn_loss.to_bits(),
+                    "P = {p}, {rows} rows"
+                );
                 for (way, (ours, gradients)) in [("one thread", one), ("two threads", two)] {
                     let case = format!("{way}, P = {p}, {rows} rows");
                     assert_eq!(ours.to_bits(), burn_loss.to_bits(), "loss, {case}");
