@@ -2,16 +2,16 @@
 //!
 //! The weights live here as plain f32 arrays (Linear layout `[in, out]`, as burn stores
 //! them), so encoding, decoding and the decoder Jacobian at mutation time are plain Rust
-//! with no autodiff graph. Training ([`super::train`]) updates them in place with burn's
-//! autodiff arithmetic, so weights carry over from one refit to the next.
+//! with no autodiff graph (batches go through [`super::backprop::forward`], burn's
+//! arithmetic). Training ([`super::train`]) updates them in place with burn's autodiff
+//! arithmetic, so weights carry over from one refit to the next.
 
 // Dense linear algebra reads most clearly with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
 use rand::RngExt;
 
-use burn::tensor::activation::elu as burn_elu;
-use burn::tensor::{Device, Tensor, TensorData};
+use ndarray::ArrayView2;
 
 use super::Manifold;
 use super::linalg::{Matrix, cholesky};
@@ -179,12 +179,6 @@ impl Autoencoder {
     }
 }
 
-/// The plain (no autodiff) ndarray device used for batched inference.
-pub(crate) fn inference_device() -> Device {
-    #[allow(deprecated)] // the design names burn-ndarray; see DESIGN §10
-    Device::ndarray()
-}
-
 /// Fewest rows worth a thread of their own in [`batch_forward`].
 const ROWS_PER_THREAD: usize = 32;
 
@@ -232,28 +226,19 @@ fn batch_forward_split(
     parts.concat()
 }
 
-/// [`batch_forward`] on the calling thread (burn's single-threaded ndarray backend).
+/// [`batch_forward`] on the calling thread ([`super::backprop::forward`], burn's arithmetic).
 fn batch_forward_serial(rows: Vec<f32>, n: usize, layers: &[(&Dense, bool)]) -> Vec<f32> {
-    let device = inference_device();
     let Some((first, _)) = layers.first() else {
         return rows;
     };
-    let mut x = Tensor::<2>::from_data(TensorData::new(rows, [n, first.inputs]), &device);
-    for (layer, activate) in layers {
-        let w = Tensor::<2>::from_data(
-            TensorData::new(layer.weight.clone(), [layer.inputs, layer.outputs]),
-            &device,
-        );
-        let b = Tensor::<2>::from_data(
-            TensorData::new(layer.bias.clone(), [1, layer.outputs]),
-            &device,
-        );
-        x = x.matmul(w) + b;
-        if *activate {
-            x = burn_elu(x, 1.0);
+    match ArrayView2::from_shape((n, first.inputs), &rows) {
+        Ok(x) => {
+            super::backprop::forward(x, layers)
+                .into_raw_vec_and_offset()
+                .0
         }
+        Err(_) => unreachable!("callers pass n rows of the first layer's width"),
     }
-    x.into_data().try_into_vec::<f32>().unwrap_or_default()
 }
 
 fn output_gram(dec_out: &Dense) -> Matrix {

@@ -184,14 +184,30 @@ fn later_gradients(parts: &[RowPass]) -> [Vec<f32>; 6] {
     ]
 }
 
-/// (D(E(x)) − x)², element by element, for the rows `x` (burn's forward on its plain
-/// device computes the same values).
+/// `layers` applied to the rows `x`, each followed by burn's ELU where its flag says so:
+/// burn's forward pass (the same products, bias additions and ELU as the row pass), used
+/// for the held-out loss and for batched encoding and decoding at mutation time.
+pub fn forward(x: ArrayView2<'_, f32>, layers: &[(&Dense, bool)]) -> Array2<f32> {
+    let mut out = x.to_owned();
+    for (layer, activate) in layers {
+        out = affine(out.view(), layer);
+        if *activate {
+            out = elu(&out).0;
+        }
+    }
+    out
+}
+
+/// (D(E(x)) − x)², element by element, for the rows `x`.
 fn squared_errors(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> Array2<f32> {
     let [enc_hidden, enc_latent, dec_hidden, dec_out] = layers;
-    let (h_1, _) = elu(&affine(x, enc_hidden));
-    let z = affine(h_1.view(), enc_latent);
-    let (h_3, _) = elu(&affine(z.view(), dec_hidden));
-    let diff = affine(h_3.view(), dec_out) - x;
+    let path = [
+        (enc_hidden, true),
+        (enc_latent, false),
+        (dec_hidden, true),
+        (dec_out, false),
+    ];
+    let diff = forward(x, &path) - x;
     &diff * &diff
 }
 

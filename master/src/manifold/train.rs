@@ -170,12 +170,12 @@ fn rows_array(data: &[Vec<f32>], rows: &[usize]) -> Array2<f32> {
 
 #[cfg(test)]
 fn rows_tensor(data: &[Vec<f32>], rows: &[usize], device: &Device) -> Tensor<2> {
-    let width = data.first().map_or(0, Vec::len);
-    let mut flat = Vec::with_capacity(rows.len() * width);
-    for r in rows {
-        flat.extend_from_slice(&data[*r]);
-    }
-    Tensor::<2>::from_data(TensorData::new(flat, [rows.len(), width]), device)
+    let x = rows_array(data, rows);
+    let shape = [x.nrows(), x.ncols()];
+    Tensor::<2>::from_data(
+        TensorData::new(x.into_raw_vec_and_offset().0, shape),
+        device,
+    )
 }
 
 /// Mean over rows of the squared L2 reconstruction error.
