@@ -4,26 +4,27 @@
 //! - `child`: one latent child at walker size (P = 2052, H = 100, M = 50): Jacobian-scaled
 //!   Σ_Z, Cholesky, sample, decode; and the analytic Jacobian against burn autodiff.
 //! - `refit`: one AE refit on a 10,000-policy archive of walker-sized parameters (synthetic).
-//! - `schedule`: AE schedules compared on a real 2D-Striker archive (held-out error, time).
+//! - `schedules`: the `paper` AE schedule against `fast` on real 2D-Striker archives early
+//!   and late in a run (held-out error, time, decoded latent steps), and the cost of the
+//!   `authors` schedule's first refit.
 //! - `steps`: decoded latent steps under `paper` and `pinv` Σ_Z against the
 //!   parameter-space step, AE trained on a real 2D-Striker archive.
 //! - `loop`: share of a PoMS loop's wall time spent outside rollouts, paper schedule,
 //!   2 evaluator threads (2D-Striker unless POMS_BENCH_ENV says otherwise).
 //!
-//! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper schedule's epochs in
-//! `schedule`, default 1000), POMS_BENCH_SCHEDULES (comma-separated indices of the
-//! `schedule` candidates to run, default all), POMS_BENCH_LOOPS (loops in `loop`, default 2),
+//! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper and authors schedules'
+//! epochs in `schedules`, default their 20,000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
 //! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10), POMS_BENCH_COVARIANCE
 //! (`paper` or `pinv` in `loop`, default paper).
 
 use std::time::Instant;
 
 use poms_envs::{EnvKind, EnvSpec, Evaluation};
-use poms_master::config::{Algo, ExperimentSpec, LatentCovariance};
+use poms_master::config::{Algo, ExperimentSpec, LatentCovariance, TrainSchedule};
 use poms_master::driver::Experiment;
 use poms_master::evaluator::{Evaluator, EvaluatorError, LocalPool};
 use poms_master::manifold::autoencoder::Autoencoder;
-use poms_master::manifold::train::{TrainConfig, autodiff_jacobian, train};
+use poms_master::manifold::train::{HeldOut, TrainConfig, autodiff_jacobian, train};
 use poms_master::manifold::{Manifold, sample_latent};
 use poms_master::rng::{Stream, stream};
 use rand_distr::{Distribution, StandardNormal};
@@ -158,68 +159,90 @@ fn striker_archive(evals: u64) -> Vec<Vec<f32>> {
         .collect()
 }
 
-fn schedule() {
-    let data = striker_archive(12_000);
-    let p = data[0].len();
-    println!(
-        "schedule: 2D-Striker archive after 12,000 mape-iso evaluations: {} policies × {p}",
-        data.len()
-    );
-    let paper_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 1000) as u64;
-    let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
-    let base = default_train();
-    // (label, learning rate, epoch cap, early-stopping window, minibatch rows)
-    let candidates = [
-        (
-            "paper: lr 1e-5, window 100 (epochs capped), batch 64",
-            1e-5,
-            paper_epochs,
-            100,
-            64,
-        ),
-        ("lr 1e-4, window 100, ≤ 300, batch 64", 1e-4, 300, 100, 64),
-        ("lr 1e-3, window 100, ≤ 300, batch 64", 1e-3, 300, 100, 64),
-        ("lr 1e-3, window 20, ≤ 100, batch 64", 1e-3, 100, 20, 64),
-        ("lr 3e-3, window 10, ≤ 40, batch 64", 3e-3, 40, 10, 64),
-        ("lr 1e-3, window 20, ≤ 100, batch 128", 1e-3, 100, 20, 128),
-        ("lr 2e-3, window 20, ≤ 100, batch 128", 2e-3, 100, 20, 128),
-        ("lr 2e-3, window 20, ≤ 100, batch 256", 2e-3, 100, 20, 256),
-        ("lr 3e-3, window 20, ≤ 100, batch 256", 3e-3, 100, 20, 256),
-    ];
-    let only = std::env::var("POMS_BENCH_SCHEDULES").ok();
-    for (index, (label, lr, epochs, window, batch_size)) in candidates.into_iter().enumerate() {
-        if only
-            .as_deref()
-            .is_some_and(|list| !list.split(',').any(|i| i.trim() == index.to_string()))
-        {
-            continue;
-        }
-        let config = TrainConfig {
-            learning_rate: lr,
-            max_epochs: epochs,
-            window,
-            batch_size,
-            ..base
-        };
-        let start = Instant::now();
-        // Same Manifold seed → the same 30% held-out split for every schedule.
-        let (_, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
-        let t = start.elapsed().as_secs_f64();
-        let at = |e: usize| report.test_curve.get(e - 1).copied().unwrap_or(f64::NAN);
-        let best = report
-            .test_curve
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+/// Decoded latent steps ‖D(z′) − D(E(θ))‖, z′ ~ N(E(θ), Σ_Z) under `paper` Σ_Z with
+/// σ_Θ = 0.1, for `count` parents drawn from `data`: (median, 10%, 90%).
+fn decoded_steps(ae: &Autoencoder, data: &[Vec<f32>], count: usize) -> (f64, f64, f64) {
+    let mut rng = stream(7, Stream::Operator);
+    let mut steps: Vec<f64> = (0..count)
+        .filter_map(|i| {
+            let theta = &data[(i * 7919) % data.len()];
+            let z = ae.encode(theta);
+            let z2 = sample_latent(ae, &z, 0.1, LatentCovariance::Paper, &mut rng)?;
+            let (a, b) = (ae.decode(&z), ae.decode(&z2));
+            Some(
+                a.iter()
+                    .zip(&b)
+                    .map(|(x, y)| f64::from(x - y).powi(2))
+                    .sum::<f64>()
+                    .sqrt(),
+            )
+        })
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    let q = |f: f64| steps[((steps.len() - 1) as f64 * f).round() as usize];
+    (q(0.5), q(0.1), q(0.9))
+}
+
+/// The `paper` schedule against `fast` on the same real archives, early and late in a run
+/// (2D-Striker mape-iso after 2,000 evaluations, the archive a first refit sees, and after
+/// 22,000, one loop later), from the same Glorot initialisation and with the same held-out
+/// rows (the oldest 30%): epochs, time, held-out error and decoded latent steps. Then the
+/// `authors` schedule's first refit (nothing held out, every epoch) on the early archive.
+fn schedules() {
+    let max_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 20_000) as u64;
+    for evals in [2_000, 22_000] {
+        let data = striker_archive(evals);
+        let p = data[0].len();
         println!(
-            "schedule[{label}]: {} epochs, {t:.1} s, held-out ‖θ−θ̂‖² final {:.4}, best {best:.4} (after 10: {:.4}, 40: {:.4}, 100: {:.4}, 300: {:.4})",
-            report.epochs,
-            report.test_loss,
-            at(10),
-            at(40),
-            at(100),
-            at(300)
+            "schedules: 2D-Striker archive after {evals} mape-iso evaluations: {} policies × {p}; parameter-space step σ_Θ √P = {:.2}",
+            data.len(),
+            0.1 * (p as f64).sqrt()
         );
+        let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
+        let paper = TrainSchedule::Paper.train_config(64, 0.3);
+        let candidates = [
+            (
+                "paper",
+                TrainConfig {
+                    max_epochs,
+                    ..paper
+                },
+            ),
+            (
+                "fast (oldest 30% held out)",
+                TrainConfig {
+                    held_out: HeldOut::Oldest,
+                    ..TrainSchedule::Fast.train_config(64, 0.3)
+                },
+            ),
+        ];
+        for (label, config) in candidates {
+            let start = Instant::now();
+            let (trained, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+            let t = start.elapsed().as_secs_f64();
+            let (median, low, high) = decoded_steps(&trained, &data, 300);
+            println!(
+                "schedules[{label}, {evals}]: {} epochs in {t:.1} s ({:.1} ms/epoch), held-out ‖θ−θ̂‖² {:.2}; decoded step median {median:.2} (10–90%: {low:.2}–{high:.2})",
+                report.epochs,
+                1e3 * t / report.epochs.max(1) as f64,
+                report.test_loss,
+            );
+        }
+        if evals == 2_000 {
+            let config = TrainConfig {
+                test_share: 0.0,
+                max_epochs,
+                ..TrainSchedule::Authors.train_config(64, 0.3)
+            };
+            let start = Instant::now();
+            let (trained, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+            let t = start.elapsed().as_secs_f64();
+            let (median, low, high) = decoded_steps(&trained, &data, 300);
+            println!(
+                "schedules[authors' first refit, {evals}]: {} epochs in {t:.1} s, training ‖θ−θ̂‖² {:.2}; decoded step median {median:.2} (10–90%: {low:.2}–{high:.2})",
+                report.epochs, report.test_loss,
+            );
+        }
     }
 }
 
@@ -374,8 +397,8 @@ fn main() {
     if want("refit") {
         refit();
     }
-    if want("schedule") {
-        schedule();
+    if want("schedules") {
+        schedules();
     }
     if want("loop") {
         poms_loop_share();

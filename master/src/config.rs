@@ -12,7 +12,7 @@ use poms_envs::EnvKind;
 use serde::{Deserialize, Serialize};
 
 pub use crate::manifold::LatentCovariance;
-use crate::manifold::train::TrainConfig;
+use crate::manifold::train::{HeldOut, TrainConfig, TrainingSet};
 
 /// The search algorithms (one operator each; see [`crate::operators`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -39,7 +39,8 @@ pub enum Algo {
     /// MAP-Elites with the Iso+LineDD (directional) variation.
     #[serde(rename = "mape-isolinedd")]
     MapeIsoLineDd,
-    /// Data-driven encoding MAP-Elites (UCB1 over reconstruction crossover and direct operators).
+    /// Data-driven encoding MAP-Elites (UCB over nine mixes of reconstruction crossover and
+    /// two direct operators, moving-average values).
     #[serde(rename = "dde")]
     Dde,
 }
@@ -148,6 +149,69 @@ pub fn paper_manifold(env: EnvKind) -> (usize, usize, f64) {
     }
 }
 
+/// How a refit trains the autoencoder: the paper's schedule, the authors' code's, or a short
+/// one (see README "Manifold training" for what each does and where the values come from).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainSchedule {
+    /// The paper's text (Appendix A), the authors' code where the text is silent: Adam lr
+    /// 1e-5, ≤ 20,000 epochs, batch 64; the oldest 30% of the training set held out at every
+    /// refit; stop after epoch 101 once the slope of the last 100 held-out losses is ≥ 1e-5;
+    /// trained on the archive's elites.
+    #[default]
+    Paper,
+    /// As the authors' code runs it: as `paper`, but the first refit holds nothing out and
+    /// runs the whole epoch budget, and the training set is one policy per ever-filled cell
+    /// (the elite a cell had at the end of the loop that first filled it), never replaced.
+    Authors,
+    /// A short schedule: lr 1e-3, ≤ 100 epochs, a random 30% held out, stop once the slope of
+    /// the last 20 held-out losses is ≥ 0; trained on the archive's elites.
+    Fast,
+}
+
+/// Which reconstruction error decides a parent's branch in region-based mixing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MixingErrors {
+    /// The paper's Algorithm 2: every parent's ‖θ − D(E(θ))‖² under the current model,
+    /// against ε_recn, the mean of the same over the archive right after the refit.
+    #[default]
+    Rescored,
+    /// The authors' code: an elite's ‖θ − D(E(θ))‖ (not squared) is stored when it is
+    /// inserted, under the model of that moment (a latent child stores 0); ε_recn is the
+    /// mean stored error at the start of each loop; at least one child goes each way.
+    AtInsertion,
+}
+
+/// Whether a PoMS-family operator mixes parameter-space and latent-space children.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mixing {
+    /// Region-based mixing on the reconstruction error (the paper's Algorithm 2).
+    Region,
+    /// Every parent is mutated in latent space (the authors' PoMS-no-jacobian).
+    Latent,
+}
+
+/// The per-dimension spread that shapes PoMS-no-jacobian's latent noise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LatentSpread {
+    /// The paper's Appendix B: Σ_Z = diag(r_Z), r_Z the range of the training set's latent
+    /// codes per dimension (the range is a variance).
+    #[default]
+    Range,
+    /// The authors' code: z' ~ N(z, diag(s²)), s the standard deviation of the codes.
+    Std,
+}
+
+/// Parses a kebab-case name of one of the spec's enums (for command-line flags).
+pub fn parse_name<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
+    use serde::de::IntoDeserializer;
+    T::deserialize(IntoDeserializer::<serde::de::value::Error>::into_deserializer(s))
+        .map_err(|e| e.to_string())
+}
+
 /// Hyperparameters of the learned manifold and of the latent mutation.
 ///
 /// σ_Θ (`sigma_theta`) is used in two ways, as in the authors' code: as a **variance** in
@@ -165,48 +229,91 @@ pub struct ManifoldConfig {
     pub sigma_theta: Option<f64>,
     /// `paper` (Σ_Z = Jᵀ σ_Θ J) or `pinv` (Σ_Z = σ_Θ (JᵀJ)⁻¹).
     pub latent_covariance: LatentCovariance,
-    /// Adam learning rate (paper: 1e-5).
-    pub learning_rate: f64,
-    /// Upper bound on epochs per refit (paper: 20,000).
-    pub max_epochs: u64,
+    /// The AE training schedule; the fields below override its values one by one.
+    pub schedule: TrainSchedule,
+    /// Adam learning rate; absent = the schedule's (paper, authors: 1e-5; fast: 1e-3).
+    pub learning_rate: Option<f64>,
+    /// Upper bound on epochs per refit; absent = the schedule's (20,000; fast: 100).
+    pub max_epochs: Option<u64>,
     /// Minibatch size (paper: 64).
     pub batch_size: usize,
-    /// Early stopping: number of recent held-out losses a line is fitted to (paper: 100;
-    /// default 20).
-    pub stop_window: usize,
-    /// Early stopping: stop once that slope is at or above this (0 = no longer falling).
-    pub stop_slope: f64,
-    /// Share of the archive held out for early stopping (paper: 0.3).
+    /// Early stopping: how many recent held-out losses a line is fitted to; absent = the
+    /// schedule's (100; fast: 20).
+    pub stop_window: Option<usize>,
+    /// Early stopping: stop once that slope is at or above this; absent = the schedule's
+    /// (1e-5; fast: 0, "no longer falling").
+    pub stop_slope: Option<f64>,
+    /// Share of the training set held out for early stopping (paper: 0.3).
     pub test_share: f64,
+    /// Region-based mixing's reconstruction errors: `rescored` (paper) or `at-insertion`
+    /// (authors' code).
+    pub mixing_errors: MixingErrors,
+    /// `region` or `latent`; absent = the algorithm's (poms, poms-pca: region;
+    /// poms-no-jacobian: latent, as the authors ran it).
+    pub mixing: Option<Mixing>,
+    /// PoMS-no-jacobian's latent spread: `range` (paper) or `std` (authors' code).
+    pub latent_spread: LatentSpread,
 }
 
 impl Default for ManifoldConfig {
-    /// The measured default schedule (see README "Manifold training"): lr 1e-3, at most 100
-    /// epochs, early-stopping window 20 (the paper: lr 1e-5, ≤ 20,000 epochs, window 100).
     fn default() -> Self {
         Self {
             hidden_size: 100,
             latent_size: None,
             sigma_theta: None,
             latent_covariance: LatentCovariance::Paper,
-            learning_rate: 1e-3,
-            max_epochs: 100,
+            schedule: TrainSchedule::default(),
+            learning_rate: None,
+            max_epochs: None,
             batch_size: 64,
-            stop_window: 20,
-            stop_slope: 0.0,
+            stop_window: None,
+            stop_slope: None,
             test_share: 0.3,
+            mixing_errors: MixingErrors::default(),
+            mixing: None,
+            latent_spread: LatentSpread::default(),
         }
     }
 }
 
-impl ManifoldConfig {
-    /// The paper's schedule: lr 1e-5 for up to 20,000 epochs, window 100.
-    pub fn paper_schedule() -> Self {
-        Self {
+impl TrainSchedule {
+    /// The schedule's training values (`batch_size` and `test_share` come from the spec).
+    pub fn train_config(self, batch_size: usize, test_share: f64) -> TrainConfig {
+        let paper = TrainConfig {
             learning_rate: 1e-5,
             max_epochs: 20_000,
-            stop_window: 100,
-            ..Self::default()
+            batch_size,
+            window: 100,
+            stop_slope: 1e-5,
+            // The authors test `epoch > 100` with epochs counted from 0.
+            first_stop_epoch: 102,
+            test_share,
+            held_out: HeldOut::Oldest,
+            hold_out_first_refit: true,
+        };
+        match self {
+            TrainSchedule::Paper => paper,
+            TrainSchedule::Authors => TrainConfig {
+                hold_out_first_refit: false,
+                ..paper
+            },
+            TrainSchedule::Fast => TrainConfig {
+                learning_rate: 1e-3,
+                max_epochs: 100,
+                window: 20,
+                stop_slope: 0.0,
+                first_stop_epoch: 20,
+                held_out: HeldOut::Random,
+                ..paper
+            },
+        }
+    }
+
+    /// What the AE trains on under this schedule.
+    pub fn training_set(self) -> TrainingSet {
+        match self {
+            TrainSchedule::Authors => TrainingSet::FirstPerCell,
+            TrainSchedule::Paper | TrainSchedule::Fast => TrainingSet::Archive,
         }
     }
 }
@@ -224,6 +331,14 @@ pub struct ManifoldSettings {
     pub latent_covariance: LatentCovariance,
     /// Training schedule.
     pub train: TrainConfig,
+    /// What the AE trains on.
+    pub training_set: TrainingSet,
+    /// Region-based mixing's reconstruction errors.
+    pub mixing_errors: MixingErrors,
+    /// Whether parents are mixed between the two spaces (the algorithm's default filled in).
+    pub mixing: Mixing,
+    /// PoMS-no-jacobian's latent spread.
+    pub latent_spread: LatentSpread,
 }
 
 impl ExperimentSpec {
@@ -243,23 +358,38 @@ impl ExperimentSpec {
         }
     }
 
-    /// The manifold hyperparameters with the env's paper values for what is unset.
+    /// The manifold hyperparameters with the env's, the algorithm's and the schedule's
+    /// values for what is unset.
     pub fn manifold_settings(&self) -> ManifoldSettings {
         let (_, latent, sigma) = paper_manifold(self.env);
         let m = &self.manifold;
+        let mut train = m.schedule.train_config(m.batch_size, m.test_share);
+        if let Some(v) = m.learning_rate {
+            train.learning_rate = v;
+        }
+        if let Some(v) = m.max_epochs {
+            train.max_epochs = v;
+        }
+        if let Some(v) = m.stop_window {
+            train.window = v;
+        }
+        if let Some(v) = m.stop_slope {
+            train.stop_slope = v;
+        }
+        let default_mixing = match self.algo {
+            Algo::PomsNoJacobian => Mixing::Latent,
+            _ => Mixing::Region,
+        };
         ManifoldSettings {
             hidden_size: m.hidden_size,
             latent_size: m.latent_size.unwrap_or(latent),
             sigma_theta: m.sigma_theta.unwrap_or(sigma),
             latent_covariance: m.latent_covariance,
-            train: TrainConfig {
-                learning_rate: m.learning_rate,
-                max_epochs: m.max_epochs,
-                batch_size: m.batch_size,
-                window: m.stop_window,
-                stop_slope: m.stop_slope,
-                test_share: m.test_share,
-            },
+            train,
+            training_set: m.schedule.training_set(),
+            mixing_errors: m.mixing_errors,
+            mixing: m.mixing.unwrap_or(default_mixing),
+            latent_spread: m.latent_spread,
         }
     }
 
@@ -294,19 +424,20 @@ impl ExperimentSpec {
             });
         }
         finite_positive("manifold.sigma_theta", settings.sigma_theta)?;
-        finite_positive("manifold.learning_rate", m.learning_rate)?;
-        positive("manifold.max_epochs", m.max_epochs)?;
+        let train = settings.train;
+        finite_positive("manifold.learning_rate", train.learning_rate)?;
+        positive("manifold.max_epochs", train.max_epochs)?;
         positive("manifold.batch_size", m.batch_size as u64)?;
-        if m.stop_window < 2 {
+        if train.window < 2 {
             return Err(SpecError {
                 field: "manifold.stop_window",
-                problem: format!("must be at least 2 to fit a slope (got {})", m.stop_window),
+                problem: format!("must be at least 2 to fit a slope (got {})", train.window),
             });
         }
-        if !m.stop_slope.is_finite() {
+        if !train.stop_slope.is_finite() {
             return Err(SpecError {
                 field: "manifold.stop_slope",
-                problem: format!("must be finite (got {})", m.stop_slope),
+                problem: format!("must be finite (got {})", train.stop_slope),
             });
         }
         if !(m.test_share > 0.0 && m.test_share < 1.0) {
@@ -360,8 +491,8 @@ impl ExperimentSpec {
         spec.iterations_per_loop = iterations_per_loop;
         spec.manifold.hidden_size = 16;
         spec.manifold.latent_size = Some(4);
-        spec.manifold.max_epochs = 5;
-        spec.manifold.stop_window = 3;
+        spec.manifold.max_epochs = Some(5);
+        spec.manifold.stop_window = Some(3);
         spec
     }
 }
@@ -428,7 +559,7 @@ mod tests {
             "manifold.test_share"
         );
         let mut bad = spec();
-        bad.manifold.learning_rate = f64::NAN;
+        bad.manifold.learning_rate = Some(f64::NAN);
         assert_eq!(
             bad.validate().expect_err("lr").field,
             "manifold.learning_rate"
@@ -443,6 +574,61 @@ mod tests {
             toml::from_str(&format!("{old}[manifold]\nlatent_covariance = \"pinv\"\n"))
                 .expect("parses");
         assert_eq!(partial.manifold.latent_covariance, LatentCovariance::Pinv);
+    }
+
+    #[test]
+    fn schedules_and_variants_resolve_as_documented() {
+        let poms = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1000, 1);
+        let s = poms.manifold_settings();
+        assert_eq!(
+            (s.train.learning_rate, s.train.max_epochs, s.train.window),
+            (1e-5, 20_000, 100)
+        );
+        assert_eq!((s.train.stop_slope, s.train.first_stop_epoch), (1e-5, 102));
+        assert_eq!(s.train.held_out, HeldOut::Oldest);
+        assert!(s.train.hold_out_first_refit);
+        assert_eq!(s.training_set, TrainingSet::Archive);
+        assert_eq!(
+            (s.mixing, s.mixing_errors, s.latent_spread),
+            (Mixing::Region, MixingErrors::Rescored, LatentSpread::Range)
+        );
+        let mut authors = poms.clone();
+        authors.manifold.schedule = TrainSchedule::Authors;
+        let a = authors.manifold_settings();
+        assert!(!a.train.hold_out_first_refit);
+        assert_eq!(a.training_set, TrainingSet::FirstPerCell);
+        let mut ablation = poms.clone();
+        ablation.algo = Algo::PomsNoJacobian;
+        assert_eq!(ablation.manifold_settings().mixing, Mixing::Latent);
+        ablation.manifold.mixing = Some(Mixing::Region);
+        assert_eq!(ablation.manifold_settings().mixing, Mixing::Region);
+        // Explicit values override the schedule's one by one.
+        let mut fast = poms;
+        fast.manifold.schedule = TrainSchedule::Fast;
+        fast.manifold.max_epochs = Some(7);
+        let f = fast.manifold_settings().train;
+        assert_eq!(
+            (f.learning_rate, f.max_epochs, f.held_out),
+            (1e-3, 7, HeldOut::Random)
+        );
+        // Names as on the command line and in TOML.
+        assert_eq!(
+            parse_name::<TrainSchedule>("authors"),
+            Ok(TrainSchedule::Authors)
+        );
+        assert_eq!(
+            parse_name::<MixingErrors>("at-insertion"),
+            Ok(MixingErrors::AtInsertion)
+        );
+        assert_eq!(parse_name::<LatentSpread>("std"), Ok(LatentSpread::Std));
+        let err = parse_name::<Mixing>("sometimes").expect_err("unknown");
+        assert!(err.contains("region") && err.contains("latent"), "{err}");
+        let text = toml::to_string(&fast).expect("serializes");
+        assert!(text.contains("schedule = \"fast\""), "{text}");
+        assert_eq!(
+            toml::from_str::<ExperimentSpec>(&text).expect("parses"),
+            fast
+        );
     }
 
     #[test]

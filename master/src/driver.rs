@@ -381,9 +381,20 @@ mod tests {
 
     #[test]
     fn restoring_any_loop_boundary_checkpoint_continues_identically() {
-        for algo in Algo::ALL {
+        // Every algorithm, plus PoMS with the authors' training set and stored errors (the
+        // state only that variant keeps).
+        let mut authors = small(Algo::Poms);
+        authors.manifold.schedule = crate::config::TrainSchedule::Authors;
+        authors.manifold.mixing_errors = crate::config::MixingErrors::AtInsertion;
+        let specs: Vec<ExperimentSpec> = Algo::ALL
+            .iter()
+            .map(|a| small(*a))
+            .chain([authors])
+            .collect();
+        for spec in specs {
+            let algo = &spec.algo;
             let mut pool = LocalPool::new(2);
-            let mut reference = Experiment::new(small(*algo)).expect("valid");
+            let mut reference = Experiment::new(spec.clone()).expect("valid");
             let mut checkpoints = Vec::new();
             let mut records = Vec::new();
             while let Some(step) = reference.step(&mut pool).expect("runs") {
@@ -403,7 +414,7 @@ mod tests {
                 checkpoints.len()
             );
             for (done, saved) in &checkpoints {
-                let mut resumed = Experiment::restore(small(*algo), saved).expect("restores");
+                let mut resumed = Experiment::restore(spec.clone(), saved).expect("restores");
                 let mut tail = Vec::new();
                 while let Some(step) = resumed.step(&mut pool).expect("runs") {
                     tail.push(step.record);

@@ -223,5 +223,6 @@ mod tests {
         );
         assert_eq!(s.train.learning_rate, 1e-5);
         assert_eq!(s.train.max_epochs, 20_000);
+        assert_eq!(poms.manifold.schedule, crate::config::TrainSchedule::Paper);
     }
 }

@@ -476,8 +476,8 @@ fn a_poms_run_logs_each_refit_s_loss_curves_and_weights() {
     spec.iterations_per_loop = 2;
     spec.manifold.hidden_size = 8;
     spec.manifold.latent_size = Some(3);
-    spec.manifold.max_epochs = 4;
-    spec.manifold.stop_window = 50;
+    spec.manifold.max_epochs = Some(4);
+    spec.manifold.stop_window = Some(50);
     run(&dir, spec.clone(), LogOptions::default());
     let contents = log::read_log_file(&dir.join(LOG_FILE)).expect("reads");
     let p = spec.env.spec().param_count();

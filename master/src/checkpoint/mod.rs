@@ -20,8 +20,9 @@ use prost::Message;
 /// File name of the checkpoint inside a results folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.pb";
 
-/// The [`v1::Checkpoint::format_version`] this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The [`v1::Checkpoint::format_version`] this build writes and reads (2: the manifold
+/// operators keep stored errors and a training set, DDE a nine-arm moving-average bandit).
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Why a checkpoint could not be written, read or restored.
 #[derive(Debug, thiserror::Error)]

@@ -131,6 +131,7 @@ fn print_progress(p: &v1::Progress) {
                 epoch: r.epoch,
                 max_epochs: r.max_epochs,
                 test_loss: r.test_loss,
+                held_out: r.held_out,
             };
             format!(" · {epoch}")
         })

@@ -5,11 +5,14 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 use poms_envs::EnvKind;
-use poms_master::config::{Algo, ExperimentSpec, LatentCovariance};
+use poms_master::config::{
+    Algo, ExperimentSpec, LatentCovariance, LatentSpread, Mixing, MixingErrors, TrainSchedule,
+    parse_name,
+};
 use poms_master::presets;
 
 /// What to run. The spec starts from `--preset` or `--config` if given (else the paper's
-/// schedule with the measured manifold defaults); every flag given explicitly overrides it.
+/// schedule and manifold defaults); every flag given explicitly overrides it.
 #[derive(Debug, Clone, Args)]
 pub struct SpecArgs {
     /// Start from an embedded preset, e.g. striker2d-poms (files in deploy/experiments/).
@@ -59,12 +62,25 @@ pub struct SpecArgs {
     /// AE hidden width [default: 100].
     #[arg(long)]
     hidden_size: Option<usize>,
-    /// AE Adam learning rate [default: 1e-3; paper 1e-5].
+    /// AE training schedule: paper, authors (the authors' code) or fast [default: paper].
+    #[arg(long, value_parser = parse_name::<TrainSchedule>)]
+    ae_schedule: Option<TrainSchedule>,
+    /// AE Adam learning rate [default: the schedule's; paper 1e-5].
     #[arg(long)]
     ae_learning_rate: Option<f64>,
-    /// AE epochs per refit, at most [default: 100; paper 20,000].
+    /// AE epochs per refit, at most [default: the schedule's; paper 20,000].
     #[arg(long)]
     ae_max_epochs: Option<u64>,
+    /// Region-based mixing's errors: rescored (paper) or at-insertion (authors' code)
+    /// [default: rescored].
+    #[arg(long, value_parser = parse_name::<MixingErrors>)]
+    mixing_errors: Option<MixingErrors>,
+    /// region or latent [default: poms, poms-pca region; poms-no-jacobian latent].
+    #[arg(long, value_parser = parse_name::<Mixing>)]
+    mixing: Option<Mixing>,
+    /// PoMS-no-jacobian's latent spread: range (paper) or std (authors' code) [default: range].
+    #[arg(long, value_parser = parse_name::<LatentSpread>)]
+    latent_spread: Option<LatentSpread>,
 }
 
 impl SpecArgs {
@@ -85,8 +101,12 @@ impl SpecArgs {
             || self.latent_covariance.is_some()
             || self.latent_size.is_some()
             || self.hidden_size.is_some()
+            || self.ae_schedule.is_some()
             || self.ae_learning_rate.is_some()
             || self.ae_max_epochs.is_some()
+            || self.mixing_errors.is_some()
+            || self.mixing.is_some()
+            || self.latent_spread.is_some()
     }
 
     /// The spec: the preset or config file (else the paper's schedule), then every flag
@@ -142,11 +162,23 @@ impl SpecArgs {
         if let Some(v) = self.hidden_size {
             m.hidden_size = v;
         }
+        if let Some(v) = self.ae_schedule {
+            m.schedule = v;
+        }
         if let Some(v) = self.ae_learning_rate {
-            m.learning_rate = v;
+            m.learning_rate = Some(v);
         }
         if let Some(v) = self.ae_max_epochs {
-            m.max_epochs = v;
+            m.max_epochs = Some(v);
+        }
+        if let Some(v) = self.mixing_errors {
+            m.mixing_errors = v;
+        }
+        if let Some(v) = self.mixing {
+            m.mixing = Some(v);
+        }
+        if let Some(v) = self.latent_spread {
+            m.latent_spread = v;
         }
         Ok(spec)
     }

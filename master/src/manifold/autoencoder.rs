@@ -31,19 +31,19 @@ pub struct Dense {
 }
 
 impl Dense {
-    /// Weights and biases from U(-k, k), k = 1/√inputs (the usual default initialisation),
-    /// drawn from `rng` so the network is a function of the experiment seed.
-    pub fn random(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng) -> Self {
-        let k = 1.0 / (inputs as f32).sqrt();
+    /// Xavier-Glorot uniform weights, U(-l, l) with l = √(6 / (inputs + outputs)), and zero
+    /// biases (the paper's Algorithm 1 and the authors' Keras layers), drawn from `rng` so the
+    /// network is a function of the experiment seed.
+    pub fn glorot(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng) -> Self {
+        let limit = (6.0 / (inputs + outputs).max(1) as f32).sqrt();
         let weight = (0..inputs * outputs)
-            .map(|_| rng.random_range(-k..k))
+            .map(|_| rng.random_range(-limit..limit))
             .collect();
-        let bias = (0..outputs).map(|_| rng.random_range(-k..k)).collect();
         Self {
             inputs,
             outputs,
             weight,
-            bias,
+            bias: vec![0.0; outputs],
         }
     }
 
@@ -91,12 +91,12 @@ pub struct Autoencoder {
 }
 
 impl Autoencoder {
-    /// A randomly initialised autoencoder for `params`-long policies.
+    /// A Glorot-initialised autoencoder for `params`-long policies.
     pub fn new(params: usize, hidden: usize, latent: usize, rng: &mut ChaCha8Rng) -> Self {
-        let enc_hidden = Dense::random(params, hidden, rng);
-        let enc_latent = Dense::random(hidden, latent, rng);
-        let dec_hidden = Dense::random(latent, hidden, rng);
-        let dec_out = Dense::random(hidden, params, rng);
+        let enc_hidden = Dense::glorot(params, hidden, rng);
+        let enc_latent = Dense::glorot(hidden, latent, rng);
+        let dec_hidden = Dense::glorot(latent, hidden, rng);
+        let dec_out = Dense::glorot(hidden, params, rng);
         Self::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out)
     }
 

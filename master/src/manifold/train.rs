@@ -41,8 +41,34 @@ pub struct TrainConfig {
     /// Early stopping: stop once that line's slope is at or above this value
     /// (0 = "stops being negative").
     pub stop_slope: f64,
-    /// Share of the archive held out as the test set.
+    /// Share of the training set held out as the test set; 0 = none (then nothing stops
+    /// the refit before `max_epochs`).
     pub test_share: f64,
+    /// Early stopping is first considered after this many epochs.
+    pub first_stop_epoch: u64,
+    /// Which rows are held out.
+    pub held_out: HeldOut,
+    /// Whether the first refit of a run holds rows out (the authors' code does not).
+    pub hold_out_first_refit: bool,
+}
+
+/// Which rows of the training set a refit holds out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeldOut {
+    /// The first ⌊share · n⌋ rows, the oldest in the training set's order (authors' code).
+    Oldest,
+    /// A random ⌊share · n⌉ rows, drawn afresh at every refit from the Manifold stream.
+    Random,
+}
+
+/// What the autoencoder is trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrainingSet {
+    /// The archive's elites as they are at the refit, in first-filled order (paper).
+    Archive,
+    /// One policy per ever-filled cell, in first-filled order: the elite a cell had at the
+    /// first refit after it was filled, kept when the cell's elite changes (authors' code).
+    FirstPerCell,
 }
 
 /// What a refit did.
@@ -212,6 +238,16 @@ pub fn slope(values: &[f64]) -> f64 {
     sxy / sxx
 }
 
+/// Early stopping: after the held-out losses `curve` (one per epoch so far), whether the
+/// refit stops — once `first_stop_epoch` epochs have run, when the least-squares slope of
+/// the last `window` losses is at or above `stop_slope` (the loss no longer falls).
+pub fn should_stop(curve: &[f64], config: &TrainConfig) -> bool {
+    let window = config.window.max(2);
+    curve.len() as u64 >= config.first_stop_epoch
+        && curve.len() >= window
+        && slope(&curve[curve.len() - window..]) >= config.stop_slope
+}
+
 /// How far a refit has got: sent after every epoch to whoever watches (a progress bar).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpochProgress {
@@ -219,23 +255,30 @@ pub struct EpochProgress {
     pub epoch: u64,
     /// The schedule's upper bound (early stopping usually ends the refit before it).
     pub max_epochs: u64,
-    /// Held-out loss after this epoch.
+    /// Held-out loss after this epoch (the epoch's training loss when nothing is held out).
     pub test_loss: f64,
+    /// Whether `test_loss` is a held-out loss.
+    pub held_out: bool,
 }
 
 impl std::fmt::Display for EpochProgress {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let which = if self.held_out {
+            "held-out"
+        } else {
+            "training"
+        };
         write!(
             f,
-            "refitting the autoencoder: epoch {}/{}, held-out ‖θ−θ̂‖² {:.2}",
+            "refitting the autoencoder: epoch {}/{}, {which} ‖θ−θ̂‖² {:.2}",
             self.epoch, self.max_epochs, self.test_loss
         )
     }
 }
 
 /// Trains `ae` on `data` (one policy per row) with a fresh Adam optimiser, returning the
-/// trained weights and what happened. A random `test_share` of the rows is held out for
-/// early stopping; minibatch order is reshuffled every epoch from `rng`.
+/// trained weights and what happened. `test_share` of the rows is held out for early
+/// stopping (which rows: [`HeldOut`]); minibatch order is reshuffled every epoch from `rng`.
 pub fn train(
     ae: &Autoencoder,
     data: &[Vec<f32>],
@@ -243,6 +286,26 @@ pub fn train(
     rng: &mut ChaCha8Rng,
 ) -> (Autoencoder, TrainReport) {
     train_watched(ae, data, config, rng, &mut |_| ControlFlow::Continue(()))
+}
+
+/// The held-out and training rows of an `n`-row training set.
+fn split_rows(n: usize, config: &TrainConfig, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+    if config.test_share <= 0.0 || n < 2 {
+        return (Vec::new(), (0..n).collect());
+    }
+    match config.held_out {
+        HeldOut::Oldest => {
+            let test_count = ((n as f64 * config.test_share).floor() as usize).min(n - 1);
+            ((0..test_count).collect(), (test_count..n).collect())
+        }
+        HeldOut::Random => {
+            let mut order: Vec<usize> = (0..n).collect();
+            shuffle(&mut order, rng);
+            let test_count = ((n as f64 * config.test_share).round() as usize).clamp(1, n - 1);
+            let (test, train) = order.split_at(test_count);
+            (test.to_vec(), train.to_vec())
+        }
+    }
 }
 
 /// [`train`], calling `on_epoch` after every epoch. Continuing changes nothing; `Break`
@@ -255,17 +318,9 @@ pub fn train_watched(
     rng: &mut ChaCha8Rng,
     on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
 ) -> (Autoencoder, TrainReport) {
-    let n = data.len();
-    let mut order: Vec<usize> = (0..n).collect();
-    shuffle(&mut order, rng);
-    let test_count =
-        ((n as f64 * config.test_share).round() as usize).clamp(1, n.saturating_sub(1).max(1));
-    let (test_rows, train_rows) = order.split_at(test_count.min(n));
-    let mut train_rows = train_rows.to_vec();
-    if train_rows.is_empty() {
-        train_rows = test_rows.to_vec();
-    }
-    let test = Arc::new(rows_array(data, test_rows));
+    let (test_rows, mut train_rows) = split_rows(data.len(), config, rng);
+    let held_out = !test_rows.is_empty();
+    let test = Arc::new(rows_array(data, &test_rows));
 
     let mut layers = Arc::new(layers_of(ae));
     let mut optimiser = Adam::new(0.9, 0.999, 1e-8);
@@ -290,18 +345,19 @@ pub fn train_watched(
                 // parameters; the caller updates the other half.
                 optimiser.step_on_two(&helper, config.learning_rate, &mut params, gradients, 6);
             }
-            train_curve.push(epoch_loss / train_rows.len().max(1) as f64);
+            let epoch_mean = epoch_loss / train_rows.len().max(1) as f64;
+            train_curve.push(epoch_mean);
             epochs += 1;
-            curve.push(f64::from(mean_loss_on_two(&helper, &layers, &test)));
+            if held_out {
+                curve.push(f64::from(mean_loss_on_two(&helper, &layers, &test)));
+            }
             let heard = on_epoch(EpochProgress {
                 epoch: epochs,
                 max_epochs: config.max_epochs,
-                test_loss: curve[curve.len() - 1],
+                test_loss: curve.last().copied().unwrap_or(epoch_mean),
+                held_out,
             });
-            if heard.is_break()
-                || (curve.len() >= config.window.max(2)
-                    && slope(&curve[curve.len() - config.window.max(2)..]) >= config.stop_slope)
-            {
+            if heard.is_break() || (held_out && should_stop(&curve, config)) {
                 break;
             }
         }
@@ -311,7 +367,11 @@ pub fn train_watched(
     let trained = Autoencoder::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out);
     let report = TrainReport {
         epochs,
-        test_loss: curve.last().copied().unwrap_or(f64::NAN),
+        test_loss: curve
+            .last()
+            .or(train_curve.last())
+            .copied()
+            .unwrap_or(f64::NAN),
         test_curve: curve,
         train_curve,
     };
@@ -355,7 +415,7 @@ pub fn autodiff_jacobian(ae: &Autoencoder, z: &[f64]) -> Vec<Vec<f64>> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::manifold::Manifold;
     use crate::rng::{Stream, stream};
@@ -387,7 +447,59 @@ mod tests {
             window: 100,
             stop_slope: 0.0,
             test_share: 0.3,
+            first_stop_epoch: 100,
+            held_out: HeldOut::Random,
+            hold_out_first_refit: true,
         }
+    }
+
+    /// The epoch at which `curve` (losses by epoch) first stops training under `config`.
+    fn stop_epoch(curve: &[f64], config: &TrainConfig) -> Option<usize> {
+        (1..=curve.len()).find(|e| should_stop(&curve[..*e], config))
+    }
+
+    #[test]
+    fn the_paper_s_early_stopping_rule_on_hand_made_curves() {
+        let paper = crate::config::TrainSchedule::Paper.train_config(64, 0.3);
+        // Rising from the start: not before epoch 102 (the authors test `epoch > 100`,
+        // counting from 0), then at once.
+        let rising: Vec<f64> = (0..300).map(|i| i as f64).collect();
+        assert_eq!(stop_epoch(&rising, &paper), Some(102));
+        // A parabola with its minimum at epoch index 130: the least-squares slope of a
+        // quadratic over a window is its derivative at the window's centre, 2 (e − 50.5 − 130)
+        // for the 100 losses before epoch e, first ≥ 1e-5 at e = 181.
+        let valley: Vec<f64> = (0..400).map(|i| (i as f64 - 130.0).powi(2)).collect();
+        assert_eq!(stop_epoch(&valley, &paper), Some(181));
+        // Falling, however slowly, or rising by less than 1e-5 per epoch: never.
+        let falling: Vec<f64> = (0..500).map(|i| 100.0 - 1e-6 * i as f64).collect();
+        assert_eq!(stop_epoch(&falling, &paper), None);
+        let creeping: Vec<f64> = (0..500).map(|i| 100.0 + 0.5e-5 * i as f64).collect();
+        assert_eq!(stop_epoch(&creeping, &paper), None);
+        // The fast schedule looks at 20 losses from epoch 20 on, and stops at slope ≥ 0.
+        let fast = crate::config::TrainSchedule::Fast.train_config(64, 0.3);
+        assert_eq!(stop_epoch(&rising, &fast), Some(20));
+        assert_eq!(stop_epoch(&creeping, &fast), Some(20));
+    }
+
+    #[test]
+    fn the_oldest_rows_are_held_out_and_a_refit_without_them_runs_its_budget() {
+        let paper = crate::config::TrainSchedule::Paper.train_config(64, 0.3);
+        let (test, train_rows) = split_rows(11, &paper, &mut stream(1, Stream::Manifold));
+        assert_eq!(test, vec![0, 1, 2], "⌊0.3 · 11⌋ = 3 oldest rows");
+        assert_eq!(train_rows, (3..11).collect::<Vec<_>>());
+        // The authors' first refit: nothing held out, no early stopping, every epoch run.
+        let data = manifold_data(40, 2);
+        let ae = Autoencoder::new(60, 16, 3, &mut stream(1, Stream::Manifold));
+        let config = TrainConfig {
+            test_share: 0.0,
+            max_epochs: 130,
+            learning_rate: 1e-3,
+            ..paper
+        };
+        let (_, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
+        assert_eq!(report.epochs, 130);
+        assert!(report.test_curve.is_empty());
+        assert_eq!(report.test_loss, report.train_curve[129]);
     }
 
     /// FNV-1a over the bits of every weight.
@@ -406,7 +518,25 @@ mod tests {
     #[test]
     fn a_refit_s_bits_are_pinned() {
         let data = manifold_data(300, 7);
-        let ae = Autoencoder::new(60, 32, 3, &mut stream(3, Stream::Manifold));
+        // The weights these bits were pinned with (U(±1/√in) weights and biases, the
+        // initialisation before Glorot's), so the test keeps guarding the arithmetic alone.
+        let rng = &mut stream(3, Stream::Manifold);
+        let mut layer = |inputs: usize, outputs: usize| {
+            use rand::RngExt;
+            let k = 1.0 / (inputs as f32).sqrt();
+            let weight = (0..inputs * outputs)
+                .map(|_| rng.random_range(-k..k))
+                .collect();
+            let bias = (0..outputs).map(|_| rng.random_range(-k..k)).collect();
+            Dense {
+                inputs,
+                outputs,
+                weight,
+                bias,
+            }
+        };
+        let (a, b, c, d) = (layer(60, 32), layer(32, 3), layer(3, 32), layer(32, 60));
+        let ae = Autoencoder::from_layers(a, b, c, d);
         let config = schedule(1e-3, 25);
         let (trained, report) = train(&ae, &data, &config, &mut stream(3, Stream::Manifold));
         assert_eq!(report.epochs, 25);

@@ -6,6 +6,7 @@
 //! their own model state. Randomness is always passed in, never global.
 
 pub mod dde;
+pub mod learned;
 mod mape_iso;
 pub mod mape_isolinedd;
 pub mod poms;
@@ -232,18 +233,51 @@ mod tests {
             let (second, _) = run(small(*algo, 11));
             assert!(first.len() > 1, "{algo}: {} cells", first.len());
             assert!(first == second, "{algo}: two runs with one seed differ");
-            if matches!(algo, Algo::Poms | Algo::PomsPca | Algo::PomsNoJacobian) {
-                // Region-based mixing: some children in latent space, some in parameter space.
-                let mixed: Vec<f64> = shares.iter().flatten().copied().collect();
-                assert!(
-                    mixed.iter().any(|s| *s < 1.0),
-                    "{algo}: no latent children {mixed:?}"
-                );
-                assert!(
-                    mixed.iter().any(|s| *s > 0.0),
-                    "{algo}: no parameter children {mixed:?}"
-                );
+            let mutated: Vec<f64> = shares.iter().flatten().copied().collect();
+            match algo {
+                Algo::Poms | Algo::PomsPca => assert_mixes(*algo, &mutated),
+                // As the authors ran it: every parent in latent space, never parameter space.
+                Algo::PomsNoJacobian => assert!(
+                    !mutated.is_empty() && mutated.iter().all(|s| *s == 0.0),
+                    "{algo}: parameter-space children {mutated:?}"
+                ),
+                _ => {}
             }
+        }
+    }
+
+    /// Region-based mixing: some children in latent space, some in parameter space.
+    fn assert_mixes(algo: impl std::fmt::Display, shares: &[f64]) {
+        assert!(
+            shares.iter().any(|s| *s < 1.0),
+            "{algo}: no latent children {shares:?}"
+        );
+        assert!(
+            shares.iter().any(|s| *s > 0.0),
+            "{algo}: no parameter children {shares:?}"
+        );
+    }
+
+    #[test]
+    fn the_authors_variants_run_and_are_deterministic() {
+        use crate::config::{LatentSpread, Mixing, MixingErrors, TrainSchedule};
+        let mut authors = small(Algo::Poms, 12);
+        authors.manifold.schedule = TrainSchedule::Authors;
+        authors.manifold.mixing_errors = MixingErrors::AtInsertion;
+        let mut mixing_ablation = small(Algo::PomsNoJacobian, 12);
+        mixing_ablation.manifold.mixing = Some(Mixing::Region);
+        mixing_ablation.manifold.latent_spread = LatentSpread::Std;
+        let mut fast_pca = small(Algo::PomsPca, 12);
+        fast_pca.manifold.schedule = TrainSchedule::Fast;
+        fast_pca.manifold.mixing_errors = MixingErrors::AtInsertion;
+        for spec in [authors, mixing_ablation, fast_pca] {
+            let label = format!("{} {:?}", spec.algo, spec.manifold);
+            let (first, shares) = run(spec.clone());
+            let (second, _) = run(spec);
+            assert!(first == second, "{label}: two runs with one seed differ");
+            let mutated: Vec<f64> = shares.iter().flatten().copied().collect();
+            // At least one child each way in every batch under `at-insertion`.
+            assert_mixes(&label, &mutated);
         }
     }
 }

@@ -1,8 +1,10 @@
 //! PoMS-no-jacobian: the PoMS ablation without Jacobian scaling.
 //!
-//! Same AE and region-based mixing as `poms`, but z' ~ N(z, diag(r_Z)) with r_Z the range
-//! of the archive's latent codes per dimension after the last refit (paper, Appendix B:
-//! Σ_Z = r_Zᵀ I, the range used as a variance).
+//! Same AE as `poms`, but z' ~ N(z, diag(r_Z)) with r_Z the per-dimension spread of the
+//! training set's latent codes after the last refit: their range as a variance (paper,
+//! Appendix B: Σ_Z = r_Zᵀ I) or, as the authors' code, their standard deviation as one
+//! (`latent_spread = "std"`). Every parent goes to latent space (the authors' configuration,
+//! `ls_mape_standard`; the paper does not say); `mixing = "region"` mixes as `poms` does.
 
 use poms_envs::PolicyShape;
 

@@ -422,6 +422,7 @@ fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
                 epoch: epoch.epoch,
                 max_epochs: epoch.max_epochs,
                 test_loss: epoch.test_loss,
+                held_out: epoch.held_out,
             });
         });
         if entry.cancelled.load(Ordering::SeqCst) {
@@ -491,6 +492,7 @@ mod tests {
                 epoch,
                 max_epochs: 10,
                 test_loss: 1.0 / epoch as f64,
+                held_out: true,
             });
             assert!(heard.is_continue(), "a running experiment's refit goes on");
             assert!(
@@ -503,7 +505,8 @@ mod tests {
                 Some(v1::RefitProgress {
                     epoch,
                     max_epochs: 10,
-                    test_loss: 1.0 / epoch as f64
+                    test_loss: 1.0 / epoch as f64,
+                    held_out: true,
                 })
             );
         }
@@ -533,6 +536,7 @@ mod tests {
             epoch: 4,
             max_epochs: 10,
             test_loss: 0.2,
+            held_out: true,
         });
         assert!(heard.is_break(), "a cancelled experiment's refit stops");
     }
