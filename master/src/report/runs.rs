@@ -108,7 +108,44 @@ fn walk(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), ReportError> {
     Ok(())
 }
 
-/// The fields of `spec.toml` a report needs: `(env, algo, seed, evals)`.
+/// The manifold choices that set a run apart from its algorithm's defaults, in a fixed
+/// order: `(field, default)`; a run whose spec differs in any is reported as its own line,
+/// `poms [authors, at-insertion]`.
+const VARIANT_FIELDS: [(&str, &str); 5] = [
+    ("schedule", "paper"),
+    ("mixing_errors", "rescored"),
+    ("mixing", ""),
+    ("latent_spread", "range"),
+    ("latent_covariance", "paper"),
+];
+
+/// `algo` with its manifold variant, if it has one (see [`VARIANT_FIELDS`]).
+fn variant_label(table: &toml::Table, algo: &str) -> String {
+    let learns = algo.starts_with("poms") || algo == "dde";
+    let manifold = table.get("manifold").and_then(toml::Value::as_table);
+    let (true, Some(manifold)) = (learns, manifold) else {
+        return algo.to_owned();
+    };
+    let differs: Vec<String> = VARIANT_FIELDS
+        .iter()
+        .filter_map(|(field, default)| {
+            let value = manifold.get(*field)?.as_str()?;
+            (value != *default).then(|| match *field {
+                "mixing" => format!("mixing {value}"),
+                "latent_covariance" => format!("{value} Σ_Z"),
+                _ => value.to_owned(),
+            })
+        })
+        .collect();
+    if differs.is_empty() {
+        algo.to_owned()
+    } else {
+        format!("{algo} [{}]", differs.join(", "))
+    }
+}
+
+/// The fields of `spec.toml` a report needs: `(env, algo, seed, evals)`, `algo` with its
+/// manifold variant when it has one (`poms [authors, at-insertion]`).
 pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), ReportError> {
     let path = dir.join("spec.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| ReportError::io(&path, e))?;
@@ -138,12 +175,8 @@ pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), Report
                 problem: format!("no non-negative integer field `{key}`"),
             })
     };
-    Ok((
-        string("env")?,
-        string("algo")?,
-        integer("seed")?,
-        integer("evals")?,
-    ))
+    let algo = variant_label(&table, &string("algo")?);
+    Ok((string("env")?, algo, integer("seed")?, integer("evals")?))
 }
 
 /// Reads `coverage.csv` of `dir` (columns found by header name; a missing file or an

@@ -211,3 +211,27 @@ fn no_runs_is_an_error() {
     .expect_err("no runs");
     assert!(matches!(err, ReportError::NoRuns(_)));
 }
+
+#[test]
+fn a_manifold_variant_is_reported_apart_from_the_default() {
+    let root = std::env::temp_dir().join(format!("poms-report-variant-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let write = |name: &str, spec: &ExperimentSpec| {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).expect("dir");
+        std::fs::write(dir.join("spec.toml"), toml::to_string(spec).expect("spec")).expect("spec");
+        dir
+    };
+    let plain = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 4000, 1);
+    let mut authors = plain.clone();
+    authors.manifold.schedule = crate::config::TrainSchedule::Authors;
+    authors.manifold.mixing_errors = crate::config::MixingErrors::AtInsertion;
+    let mut iso = ExperimentSpec::paper(EnvKind::Striker2d, Algo::MapeIso, 4000, 1);
+    iso.manifold.schedule = crate::config::TrainSchedule::Fast;
+    let label = |dir: &Path| runs::read_spec_fields(dir).expect("reads").1;
+    assert_eq!(label(&write("plain", &plain)), "poms");
+    assert_eq!(label(&write("authors", &authors)), "poms [authors, at-insertion]");
+    // Algorithms that learn nothing ignore the manifold table.
+    assert_eq!(label(&write("iso", &iso)), "mape-iso");
+    let _ = std::fs::remove_dir_all(&root);
+}
