@@ -15,7 +15,8 @@
 //! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper and authors schedules'
 //! epochs in `schedules`, default their 20,000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
 //! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10), POMS_BENCH_COVARIANCE
-//! (`paper` or `pinv` in `loop`, default paper).
+//! (`paper` or `pinv` in `loop`, default paper), POMS_BENCH_SCHEDULE (the AE schedule in
+//! `loop`: paper, authors or fast; default paper).
 
 use std::time::Instant;
 
@@ -335,6 +336,10 @@ fn poms_loop_share() {
     let mut spec = ExperimentSpec::paper(env, Algo::Poms, evals, 0);
     if let Ok(mode) = std::env::var("POMS_BENCH_COVARIANCE") {
         spec.manifold.latent_covariance = mode.parse().expect("paper or pinv");
+    }
+    if let Ok(schedule) = std::env::var("POMS_BENCH_SCHEDULE") {
+        spec.manifold.schedule =
+            poms_master::config::parse_name(&schedule).expect("paper, authors or fast");
     }
     let mut experiment = Experiment::new(spec.clone()).expect("valid");
     let mut pool = Timed {
