@@ -204,6 +204,45 @@ impl GridArchive {
     }
 }
 
+/// Archives for unit tests: one descriptor axis of 100 cells, [0, 100).
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::*;
+
+    /// The axis of [`line_archive`].
+    pub const LINE: [DescriptorAxis; 1] = [DescriptorAxis {
+        name: "x",
+        low: 0.0,
+        high: 100.0,
+        bins: 100,
+    }];
+
+    /// Offers `params` to cell `cell` of a [`LINE`] archive.
+    pub fn offer_at(
+        archive: &mut GridArchive,
+        cell: usize,
+        params: &[f32],
+        rng: &mut ChaCha8Rng,
+    ) -> Insertion {
+        let evaluation = Evaluation {
+            status: Status::Ok,
+            steps: 1,
+            descriptor: vec![cell as f32 + 0.5],
+        };
+        archive.offer(params, &evaluation, rng)
+    }
+
+    /// A [`LINE`] archive with row i in cell i.
+    pub fn line_archive(rows: &[Vec<f32>]) -> GridArchive {
+        let mut archive = GridArchive::new(&LINE);
+        let mut rng = crate::rng::stream(0, crate::rng::Stream::Archive);
+        for (cell, row) in rows.iter().enumerate() {
+            offer_at(&mut archive, cell, row, &mut rng);
+        }
+        archive
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

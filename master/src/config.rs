@@ -394,11 +394,23 @@ impl ExperimentSpec {
     }
 
     /// Checks every number; the error names the first field that is wrong.
+    ///
+    /// Every size has an upper bound (see [`limits`]) so that a spec from a client cannot
+    /// make the master allocate without end; what the sizes add up to in memory is checked
+    /// against the master's budget by [`ExperimentSpec::check_cost`].
     pub fn validate(&self) -> Result<(), SpecError> {
-        positive("evals", self.evals)?;
-        positive("initial_population", self.initial_population)?;
-        positive("iterations_per_loop", self.iterations_per_loop)?;
-        positive("batch_size", self.batch_size)?;
+        bounded("evals", self.evals, limits::MAX_EVALS)?;
+        bounded(
+            "initial_population",
+            self.initial_population,
+            limits::MAX_EVALS,
+        )?;
+        bounded(
+            "iterations_per_loop",
+            self.iterations_per_loop,
+            limits::MAX_EVALS,
+        )?;
+        bounded("batch_size", self.batch_size, limits::MAX_BATCH_SIZE)?;
         if !(self.sigma.is_finite() && self.sigma > 0.0) {
             return Err(SpecError {
                 field: "sigma",
@@ -412,7 +424,11 @@ impl ExperimentSpec {
         let m = &self.manifold;
         let settings = self.manifold_settings();
         let params = self.env.spec().param_count();
-        positive("manifold.hidden_size", m.hidden_size as u64)?;
+        bounded(
+            "manifold.hidden_size",
+            m.hidden_size as u64,
+            limits::MAX_HIDDEN_SIZE as u64,
+        )?;
         positive("manifold.latent_size", settings.latent_size as u64)?;
         if settings.latent_size >= params {
             return Err(SpecError {
@@ -426,14 +442,23 @@ impl ExperimentSpec {
         finite_positive("manifold.sigma_theta", settings.sigma_theta)?;
         let train = settings.train;
         finite_positive("manifold.learning_rate", train.learning_rate)?;
-        positive("manifold.max_epochs", train.max_epochs)?;
-        positive("manifold.batch_size", m.batch_size as u64)?;
+        bounded("manifold.max_epochs", train.max_epochs, limits::MAX_EPOCHS)?;
+        bounded(
+            "manifold.batch_size",
+            m.batch_size as u64,
+            limits::MAX_TRAIN_BATCH_SIZE as u64,
+        )?;
         if train.window < 2 {
             return Err(SpecError {
                 field: "manifold.stop_window",
                 problem: format!("must be at least 2 to fit a slope (got {})", train.window),
             });
         }
+        bounded(
+            "manifold.stop_window",
+            train.window as u64,
+            limits::MAX_STOP_WINDOW as u64,
+        )?;
         if !train.stop_slope.is_finite() {
             return Err(SpecError {
                 field: "manifold.stop_slope",
@@ -450,11 +475,52 @@ impl ExperimentSpec {
     }
 }
 
+/// Upper bounds on a spec's sizes, checked by [`ExperimentSpec::validate`].
+///
+/// Each is far above anything the paper or a research variation of it asks for, and low
+/// enough that no single field can make the master allocate or loop without end; what the
+/// sizes add up to in memory is a separate check against the master's budget
+/// ([`ExperimentSpec::check_cost`]), since it depends on the machine.
+pub mod limits {
+    /// Evaluation budget (and the initial population and iterations per loop, which never
+    /// exceed it in effect): 1,000× the paper's 1,000,000. The log numbers its messages
+    /// with `u32` sequence numbers, one per evaluation, so 4.29 × 10⁹ is a hard ceiling
+    /// anyway; 10⁹ also keeps `coverage.csv` and `log.mcap` within a disk.
+    pub const MAX_EVALS: u64 = 1_000_000_000;
+    /// Evaluations per iteration: 500× the paper's 200, and `serve`'s default
+    /// `--max-batch-size`; a batch is held in memory several times over while in flight.
+    pub const MAX_BATCH_SIZE: u64 = 100_000;
+    /// Autoencoder hidden width: 40× the paper's 100 and above every policy's parameter
+    /// count (≤ 2,180), past which a wider layer only adds cost: the refit and the decoder
+    /// Jacobian grow with hidden² (a Gram matrix and its Cholesky factor are H × H).
+    pub const MAX_HIDDEN_SIZE: usize = 4096;
+    /// Epochs per refit: 50× the paper's 20,000 (each epoch keeps two loss values, and a
+    /// refit that long runs for days).
+    pub const MAX_EPOCHS: u64 = 1_000_000;
+    /// Autoencoder minibatch: above every archive's cell count (≤ 50,000), so any
+    /// full-batch training is expressible.
+    pub const MAX_TRAIN_BATCH_SIZE: usize = 100_000;
+    /// Early-stopping window: as many losses as the longest refit has.
+    pub const MAX_STOP_WINDOW: usize = MAX_EPOCHS as usize;
+}
+
 fn finite_positive(field: &'static str, value: f64) -> Result<(), SpecError> {
     if !(value.is_finite() && value > 0.0) {
         return Err(SpecError {
             field,
             problem: format!("must be a finite number above 0 (got {value})"),
+        });
+    }
+    Ok(())
+}
+
+/// `value` must be in `1..=max`.
+fn bounded(field: &'static str, value: u64, max: u64) -> Result<(), SpecError> {
+    positive(field, value)?;
+    if value > max {
+        return Err(SpecError {
+            field,
+            problem: format!("must be at most {max} (got {value})"),
         });
     }
     Ok(())
@@ -531,6 +597,57 @@ mod tests {
         let mut zero_batch = spec();
         zero_batch.batch_size = 0;
         assert_eq!(zero_batch.validate().expect_err("zero").field, "batch_size");
+    }
+
+    #[test]
+    fn every_size_has_an_upper_bound_named_in_the_error() {
+        let mut wide = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1000, 1);
+        wide.manifold.hidden_size = 200_000;
+        let err = wide.validate().expect_err("too wide");
+        assert_eq!(err.field, "manifold.hidden_size");
+        assert_eq!(
+            err.to_string(),
+            "invalid `manifold.hidden_size`: must be at most 4096 (got 200000)"
+        );
+        wide.manifold.hidden_size = limits::MAX_HIDDEN_SIZE;
+        wide.validate().expect("the bound itself is accepted");
+
+        type Edit = fn(&mut ExperimentSpec);
+        let cases: [(&str, Edit); 9] = [
+            ("evals", |s| s.evals = u64::MAX),
+            ("initial_population", |s| s.initial_population = u64::MAX),
+            ("iterations_per_loop", |s| {
+                s.iterations_per_loop = limits::MAX_EVALS + 1;
+            }),
+            ("batch_size", |s| s.batch_size = limits::MAX_BATCH_SIZE + 1),
+            ("manifold.hidden_size", |s| {
+                s.manifold.hidden_size = 4_000_000_000
+            }),
+            ("manifold.latent_size", |s| {
+                s.manifold.latent_size = Some(usize::MAX)
+            }),
+            ("manifold.max_epochs", |s| {
+                s.manifold.max_epochs = Some(u64::MAX)
+            }),
+            ("manifold.batch_size", |s| {
+                s.manifold.batch_size = usize::MAX
+            }),
+            ("manifold.stop_window", |s| {
+                s.manifold.stop_window = Some(usize::MAX)
+            }),
+        ];
+        for (field, edit) in cases {
+            let mut bad = spec();
+            edit(&mut bad);
+            let err = bad.validate().expect_err(field);
+            assert_eq!(err.field, field, "{err}");
+            assert!(err.to_string().contains("(got "), "{err}");
+        }
+        // The paper's values and every preset are far inside the bounds.
+        for (name, text) in crate::presets::PRESETS {
+            let preset = crate::presets::parse(name, text).expect("parses");
+            preset.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
     }
 
     #[test]

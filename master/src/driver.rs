@@ -212,12 +212,8 @@ impl Experiment {
     pub fn restore(spec: ExperimentSpec, saved: &v1::Checkpoint) -> Result<Self, CheckpointError> {
         let mut experiment =
             Self::new(spec).map_err(|e| CheckpointError::Invalid(e.to_string()))?;
-        if saved.evaluations > experiment.spec.evals {
-            return Err(CheckpointError::Invalid(format!(
-                "it is at {} evaluations, past the budget of {}",
-                saved.evaluations, experiment.spec.evals
-            )));
-        }
+        check_counters(&experiment.spec, saved)?;
+        check_operator_sizes(&experiment, saved.operator.as_ref())?;
         experiment.evaluations = saved.evaluations;
         experiment.loop_index = saved.loop_index;
         experiment.iteration = saved.iteration;
@@ -340,6 +336,103 @@ fn count_origin(candidates: &[Candidate], origin: Origin) -> usize {
     candidates.iter().filter(|c| c.origin == origin).count()
 }
 
+/// The checkpoint's counters are ones this spec's schedule reaches at a loop boundary:
+/// a file is input, and a counter past the schedule would make the driver index or loop
+/// out of bounds later.
+fn check_counters(spec: &ExperimentSpec, saved: &v1::Checkpoint) -> Result<(), CheckpointError> {
+    let invalid = |what: String| Err(CheckpointError::Invalid(what));
+    let evaluations = saved.evaluations;
+    if evaluations > spec.evals {
+        return invalid(format!(
+            "it is at {evaluations} evaluations, past the budget of {}",
+            spec.evals
+        ));
+    }
+    if evaluations < spec.initial_population.min(spec.evals) {
+        return invalid(format!(
+            "it is at {evaluations} evaluations, inside the initial population of {} (no \
+             checkpoint is taken there)",
+            spec.initial_population
+        ));
+    }
+    if saved.iterations_in_loop > spec.iterations_per_loop {
+        return invalid(format!(
+            "it is {} iterations into a loop of {}",
+            saved.iterations_in_loop, spec.iterations_per_loop
+        ));
+    }
+    // Every iteration evaluates between 1 and batch_size policies, and every loop has at
+    // least one iteration.
+    if saved.iteration > evaluations
+        || u128::from(evaluations) > u128::from(saved.iteration) * u128::from(spec.batch_size)
+    {
+        return invalid(format!(
+            "{evaluations} evaluations cannot come from {} iterations of at most {}",
+            saved.iteration, spec.batch_size
+        ));
+    }
+    if saved.loop_index > saved.iteration {
+        return invalid(format!(
+            "loop {} cannot come after {} iterations",
+            saved.loop_index, saved.iteration
+        ));
+    }
+    if let Some(log) = &saved.log {
+        if !(log.elapsed_seconds.is_finite() && log.elapsed_seconds >= 0.0) {
+            return invalid(format!(
+                "the run's elapsed time is {} seconds",
+                log.elapsed_seconds
+            ));
+        }
+        if log.coverage_rows != saved.iteration {
+            return invalid(format!(
+                "coverage.csv had {} rows at the checkpoint, after {} iterations",
+                log.coverage_rows, saved.iteration
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The operator state's sizes fit the spec (the autoencoder's layers, the latent spread
+/// and the training rows are checked by the operator as it restores them).
+fn check_operator_sizes(
+    experiment: &Experiment,
+    state: Option<&v1::OperatorState>,
+) -> Result<(), CheckpointError> {
+    let Some(state) = state else { return Ok(()) };
+    let invalid = |what: String| Err(CheckpointError::Invalid(what));
+    let latent = experiment.spec.manifold_settings().latent_size;
+    if let Some(pca) = &state.pca
+        && pca.cols as usize != latent
+    {
+        return invalid(format!(
+            "the PCA has {} components, the spec's latent size is {latent}",
+            pca.cols
+        ));
+    }
+    let cells = experiment.archive.cell_count() as u64;
+    let off_grid = state
+        .stored_errors
+        .iter()
+        .map(|s| s.cell)
+        .chain(state.training_set.iter().map(|r| r.cell))
+        .find(|cell| *cell >= cells);
+    if let Some(cell) = off_grid {
+        return invalid(format!(
+            "the operator state names cell {cell}, off the env's grid of {cells} cells"
+        ));
+    }
+    if state.stored_errors.len() as u64 > cells || state.training_set.len() as u64 > cells {
+        return invalid(format!(
+            "the operator state holds {} stored errors and {} training rows for {cells} cells",
+            state.stored_errors.len(),
+            state.training_set.len()
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,7 +493,7 @@ mod tests {
             while let Some(step) = reference.step(&mut pool).expect("runs") {
                 records.push(step.record);
                 if reference.at_loop_boundary() {
-                    let saved = reference.checkpoint("", v1::LogPosition::default());
+                    let saved = reference.checkpoint("", position(&reference));
                     // Through the wire format, as on disk.
                     let bytes = prost::Message::encode_to_vec(&saved);
                     let decoded: v1::Checkpoint =
@@ -438,12 +531,83 @@ mod tests {
         while !poms.at_loop_boundary() || poms.loop_index < 1 {
             poms.step(&mut pool).expect("runs");
         }
-        let saved = poms.checkpoint("", v1::LogPosition::default());
+        let saved = poms.checkpoint("", position(&poms));
+        Experiment::restore(small(Algo::Poms), &saved).expect("its own spec restores");
         assert!(Experiment::restore(small(Algo::PomsPca), &saved).is_err());
         assert!(Experiment::restore(small(Algo::Dde), &saved).is_err());
         let mut other_grid = small(Algo::Poms);
         other_grid.env = EnvKind::BipedalKicker;
         assert!(Experiment::restore(other_grid, &saved).is_err());
+    }
+
+    /// Where the log stands at a checkpoint of `experiment`, as the results folder has it.
+    fn position(experiment: &Experiment) -> v1::LogPosition {
+        v1::LogPosition {
+            coverage_rows: experiment.iteration,
+            elapsed_seconds: 1.5,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_with_counters_or_sizes_off_the_spec_is_refused() {
+        let mut pool = LocalPool::new(1);
+        let spec = small(Algo::PomsPca);
+        let mut pca = Experiment::new(spec.clone()).expect("valid");
+        while !pca.at_loop_boundary() || pca.loop_index < 2 {
+            pca.step(&mut pool).expect("runs");
+        }
+        let good = pca.checkpoint("", position(&pca));
+        assert!(
+            good.operator
+                .as_ref()
+                .and_then(|o| o.pca.as_ref())
+                .is_some()
+        );
+        Experiment::restore(spec.clone(), &good).expect("restores");
+        type Edit = fn(&mut v1::Checkpoint);
+        let cases: [(&str, Edit); 11] = [
+            ("past the budget", |c| c.evaluations = u64::MAX),
+            ("inside the initial population", |c| c.evaluations = 1),
+            ("iterations into a loop", |c| {
+                c.iterations_in_loop = u64::MAX
+            }),
+            ("cannot come from", |c| c.iteration = 1),
+            ("cannot come from", |c| c.iteration = u64::MAX),
+            ("cannot come after", |c| c.loop_index = u64::MAX),
+            ("elapsed time", |c| {
+                c.log.get_or_insert_default().elapsed_seconds = f64::INFINITY;
+            }),
+            ("coverage.csv had", |c| {
+                c.log.get_or_insert_default().coverage_rows += 1;
+            }),
+            ("components", |c| {
+                let op = c.operator.get_or_insert_default();
+                let pca = op.pca.get_or_insert_default();
+                pca.cols += 1;
+                pca.basis.extend(vec![0.0; pca.rows as usize]);
+            }),
+            ("off the env's grid", |c| {
+                c.operator
+                    .get_or_insert_default()
+                    .stored_errors
+                    .push(v1::StoredError {
+                        cell: u64::MAX,
+                        error: 0.0,
+                    });
+            }),
+            ("descriptor", |c| c.elites[0].descriptor.push(0.0)),
+        ];
+        for (expected, edit) in cases {
+            let mut bad = good.clone();
+            edit(&mut bad);
+            match Experiment::restore(spec.clone(), &bad) {
+                Err(CheckpointError::Invalid(message)) => {
+                    assert!(message.contains(expected), "{expected}: {message}");
+                }
+                other => panic!("{expected}: {other:?}"),
+            }
+        }
     }
 
     #[test]

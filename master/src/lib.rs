@@ -10,7 +10,8 @@
 //!   their spec and seed.
 //! - [`manifold`]: the autoencoder (burn), PCA, the analytic decoder Jacobian and the
 //!   Jacobian-scaled latent sampling of PoMS.
-//! - [`config`]: experiment specs, validated into a typed form with errors naming the field.
+//! - [`config`]: experiment specs, validated into a typed form with errors naming the field;
+//!   [`cost`]: what a spec would hold in memory, against the master's budget.
 //! - [`output`]: `coverage.csv` and the archive export.
 //! - [`report`]: figures and tables from many run folders (`poms-master report`).
 //! - [`log`]: the MCAP experiment log (`log.mcap`) and `replay`.
@@ -20,6 +21,7 @@
 pub mod archive;
 pub mod checkpoint;
 pub mod config;
+pub mod cost;
 pub mod driver;
 pub mod evaluator;
 pub mod log;

@@ -8,7 +8,8 @@ use poms_proto::v1;
 
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{self, CheckpointError};
-use crate::config::ExperimentSpec;
+use crate::config::{ExperimentSpec, SpecError};
+use crate::cost::CostError;
 use crate::driver::{DriverError, Experiment, IterationRecord, Observer, ObserverError};
 use crate::evaluator::Evaluator;
 use crate::log::{LOG_FILE, LogError, LogOptions, LogWriter};
@@ -58,6 +59,9 @@ pub enum ResultsError {
         /// What is wrong.
         problem: String,
     },
+    /// The folder's spec would hold more memory than the master may use.
+    #[error(transparent)]
+    TooCostly(#[from] CostError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ResultsError + '_ {
@@ -91,20 +95,114 @@ pub fn lock_dir(dir: &Path) -> Result<FolderLock, ResultsError> {
     }
 }
 
-/// Creates `dir`, refusing to mix a new run into an old one unless `overwrite`, and never
-/// touching a folder another process is running in.
+/// File a cancelled experiment leaves in its folder, so a restarted master leaves it be.
+pub const CANCELLED_MARKER: &str = "CANCELLED";
+
+/// File an experiment that failed (an error or a panic of its run) leaves in its folder,
+/// holding the reason: a restarted master lists it as failed and does not resume it (it
+/// would fail again, and its reason would be lost). `run --resume` still retries it.
+pub const FAILED_MARKER: &str = "FAILED";
+
+/// Most bytes of a `FAILED` marker read back (the reason is a line or two).
+const MARKER_READ_LIMIT: u64 = 64 * 1024;
+
+/// Marks `dir` as failed because of `reason`.
+pub fn mark_failed(dir: &Path, reason: &str) -> Result<(), ResultsError> {
+    let path = dir.join(FAILED_MARKER);
+    std::fs::write(&path, format!("{}\n", reason.trim_end())).map_err(io(&path))
+}
+
+/// The reason in `dir`'s `FAILED` marker, if it has one (its first 64 KiB).
+pub fn failure_in(dir: &Path) -> Option<String> {
+    use std::io::Read;
+    let file = std::fs::File::open(dir.join(FAILED_MARKER)).ok()?;
+    let mut text = Vec::new();
+    file.take(MARKER_READ_LIMIT).read_to_end(&mut text).ok()?;
+    Some(String::from_utf8_lossy(&text).trim_end().to_owned())
+}
+
+/// Every file a run leaves in its folder, finished or not (the lock file aside, which the
+/// writer holds): what `--overwrite` and a sweep's re-run remove, so that nothing of the
+/// old run (an archive export that would make it look finished, a marker that would stop
+/// a restarted master from resuming it) survives into the new one.
+pub fn run_files(dir: &Path) -> Vec<PathBuf> {
+    let archive = ArchiveFiles::in_dir(dir);
+    let log = dir.join(LOG_FILE);
+    let coverage = dir.join(COVERAGE_FILE);
+    vec![
+        dir.join(SPEC_FILE),
+        coverage.with_extension("csv.resuming"),
+        coverage,
+        log.with_extension("mcap.resuming"),
+        log,
+        archive.csv,
+        archive.params,
+        checkpoint::path_in(dir),
+        dir.join(format!("{}.tmp", checkpoint::CHECKPOINT_FILE)),
+        dir.join(CANCELLED_MARKER),
+        dir.join(FAILED_MARKER),
+    ]
+}
+
+/// Removes every file of [`run_files`] that exists in `dir`.
+pub fn remove_run_files(dir: &Path) -> Result<(), ResultsError> {
+    for path in run_files(dir) {
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => return Err(ResultsError::Io { path, source }),
+        }
+    }
+    Ok(())
+}
+
+/// Creates `dir`, refusing to mix a new run into an old one unless `overwrite` (which
+/// removes every file of the old run), and never touching a folder another process is
+/// running in.
 pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<(), ResultsError> {
-    let has_results = dir.join("coverage.csv").exists()
-        || dir.join("spec.toml").exists()
-        || dir.join(LOG_FILE).exists();
+    let has_results = run_files(dir).iter().any(|path| path.exists());
     if has_results && !overwrite {
         return Err(ResultsError::Occupied(dir.to_owned()));
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    drop(lock_dir(dir)?);
-    // A stale checkpoint must never be resumed into the new run's files.
-    checkpoint::remove(dir)?;
+    let lock = lock_dir(dir)?;
+    // A stale checkpoint or archive export must never be taken for the new run's.
+    remove_run_files(dir)?;
+    drop(lock);
     Ok(())
+}
+
+/// Drops the markers of an earlier failure or cancellation once a run of the folder goes
+/// on (an explicit `run --resume`): they describe a run that is no longer the last word.
+fn clear_markers(dir: &Path) -> Result<(), ResultsError> {
+    for path in [dir.join(CANCELLED_MARKER), dir.join(FAILED_MARKER)] {
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => return Err(ResultsError::Io { path, source }),
+        }
+    }
+    Ok(())
+}
+
+/// The spec in `dir/spec.toml`, parsed and validated (a folder's spec may have been
+/// written by hand, or by an older poms-master with looser bounds).
+pub fn read_spec(dir: &Path) -> Result<ExperimentSpec, ResultsError> {
+    let spec_path = dir.join(SPEC_FILE);
+    let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+    parse_spec(&spec_path, &spec_text)
+}
+
+fn parse_spec(spec_path: &Path, spec_text: &str) -> Result<ExperimentSpec, ResultsError> {
+    let spec: ExperimentSpec = toml::from_str(spec_text).map_err(|e| ResultsError::Spec {
+        path: spec_path.to_owned(),
+        problem: e.to_string(),
+    })?;
+    spec.validate().map_err(|e: SpecError| ResultsError::Spec {
+        path: spec_path.to_owned(),
+        problem: e.to_string(),
+    })?;
+    Ok(spec)
 }
 
 /// Forwards each iteration to every observer in turn.
@@ -172,6 +270,7 @@ pub fn run_into_with(
     log_options: LogOptions,
 ) -> Result<(), ResultsError> {
     let _lock = lock_dir(dir)?;
+    clear_markers(dir)?;
     start_into(experiment, evaluator, dir, observer, log_options)
 }
 
@@ -221,11 +320,15 @@ impl Interrupted {
         }
         let spec_path = dir.join(SPEC_FILE);
         let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
-        let spec: ExperimentSpec = toml::from_str(&spec_text).map_err(|e| ResultsError::Spec {
-            path: spec_path.clone(),
-            problem: e.to_string(),
-        })?;
-        let checkpoint = match checkpoint::read(dir) {
+        let spec = parse_spec(&spec_path, &spec_text)?;
+        // A checkpoint holds about an archive, the model and the training set; anything
+        // much larger is not one of this spec's and is not read into memory.
+        let cost = spec.cost();
+        let most = cost
+            .checkpoint
+            .saturating_add(cost.model)
+            .saturating_add(16 << 20);
+        let checkpoint = match checkpoint::read_bounded(dir, most) {
             Ok(checkpoint) => checkpoint,
             Err(CheckpointError::Missing(_)) => {
                 return Ok(Self {
@@ -271,6 +374,7 @@ pub fn resume_into(
     observer: &mut dyn Observer,
 ) -> Result<(), ResultsError> {
     let _lock = lock_dir(dir)?;
+    clear_markers(dir)?;
     let Some(saved) = &interrupted.checkpoint else {
         // Stopped before its first checkpoint: run it again, with the log options it had.
         let options = LogOptions {
@@ -355,4 +459,93 @@ fn drive(
     write_archive(experiment.archive(), &files).map_err(io(&files.csv))?;
     checkpoint::remove(dir)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Algo;
+    use crate::evaluator::LocalPool;
+
+    struct Quiet;
+    impl Observer for Quiet {
+        fn iteration(
+            &mut self,
+            _: &IterationRecord,
+            _: &[Candidate],
+            _: &[Insertion],
+            _: &GridArchive,
+        ) -> Result<(), ObserverError> {
+            Ok(())
+        }
+    }
+
+    fn run_small(dir: &Path) {
+        let spec = ExperimentSpec::tiny(Algo::MapeIso, 200, 3, 2);
+        prepare_dir(dir, false).expect("prepared");
+        let mut experiment = Experiment::new(spec).expect("valid");
+        run_into(&mut experiment, &mut LocalPool::new(1), dir, &mut Quiet).expect("runs");
+    }
+
+    #[test]
+    fn overwrite_removes_every_file_of_the_old_run() {
+        let temp = tempfile::tempdir().expect("temp dir");
+        let dir = temp.path().join("run");
+        run_small(&dir);
+        // A finished run, and the leftovers a crash or the service can leave.
+        for stray in [
+            "checkpoint.pb",
+            "checkpoint.pb.tmp",
+            "log.mcap.resuming",
+            FAILED_MARKER,
+        ] {
+            std::fs::write(dir.join(stray), b"stale").expect("write");
+        }
+        assert!(matches!(
+            prepare_dir(&dir, false),
+            Err(ResultsError::Occupied(_))
+        ));
+        prepare_dir(&dir, true).expect("overwrite");
+        let left: Vec<String> = std::fs::read_dir(&dir)
+            .expect("folder")
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|name| name != LOCK_FILE)
+            .collect();
+        assert!(left.is_empty(), "survived the overwrite: {left:?}");
+        // An overwritten run interrupted before its first checkpoint is resumable, not
+        // taken for the old finished one.
+        std::fs::write(
+            dir.join(SPEC_FILE),
+            toml::to_string(&ExperimentSpec::tiny(Algo::MapeIso, 200, 3, 2)).expect("toml"),
+        )
+        .expect("spec");
+        let interrupted = Interrupted::load(&dir).expect("resumable");
+        assert!(interrupted.starts_over());
+    }
+
+    #[test]
+    fn a_failure_is_kept_with_its_reason_and_a_bad_spec_in_a_folder_is_refused() {
+        let temp = tempfile::tempdir().expect("temp dir");
+        let dir = temp.path();
+        assert_eq!(failure_in(dir), None);
+        mark_failed(dir, "the disk is full\n").expect("marked");
+        assert_eq!(failure_in(dir).as_deref(), Some("the disk is full"));
+
+        std::fs::write(dir.join(SPEC_FILE), "this is = not [ a spec").expect("write");
+        assert!(matches!(read_spec(dir), Err(ResultsError::Spec { .. })));
+        assert!(matches!(
+            Interrupted::load(dir),
+            Err(ResultsError::Spec { .. })
+        ));
+        let mut wide = ExperimentSpec::tiny(Algo::Poms, 200, 3, 2);
+        wide.manifold.hidden_size = 200_000;
+        std::fs::write(dir.join(SPEC_FILE), toml::to_string(&wide).expect("toml")).expect("write");
+        match Interrupted::load(dir) {
+            Err(ResultsError::Spec { problem, .. }) => {
+                assert!(problem.contains("manifold.hidden_size"), "{problem}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
 }

@@ -112,7 +112,7 @@ pub async fn run(
             () = sleep(backoff) => {}
             _ = shutdown.changed() => return Ok(read(&stats)),
         }
-        backoff = (backoff * 2).min(config.max_backoff);
+        backoff = backoff.saturating_mul(2).min(config.max_backoff);
     }
 }
 

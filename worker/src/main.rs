@@ -46,6 +46,10 @@ enum LogFormat {
     Json,
 }
 
+/// Longest `--max-backoff-secs`: a day; a worker that waits longer between attempts is
+/// one nobody is waiting for.
+const MAX_BACKOFF: Duration = Duration::from_secs(86_400);
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     init_logging(args.log_format);
@@ -59,9 +63,15 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    if !(args.max_backoff_secs.is_finite() && args.max_backoff_secs > 0.0) {
-        anyhow::bail!("--max-backoff-secs must be a positive number of seconds");
-    }
+    // `Duration::from_secs_f64` panics on values too large for a Duration; ask first.
+    let max_backoff = match Duration::try_from_secs_f64(args.max_backoff_secs) {
+        Ok(backoff) if args.max_backoff_secs > 0.0 && backoff <= MAX_BACKOFF => backoff,
+        _ => anyhow::bail!(
+            "--max-backoff-secs must be a positive number of seconds, at most {} (got {})",
+            MAX_BACKOFF.as_secs(),
+            args.max_backoff_secs
+        ),
+    };
     let threads = if args.threads == 0 {
         std::thread::available_parallelism().map_or(1, usize::from)
     } else {
@@ -81,7 +91,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         prefetch: args.prefetch.max(1),
         token: args.token.clone(),
         tls_ca,
-        max_backoff: Duration::from_secs_f64(args.max_backoff_secs),
+        max_backoff,
         max_message_bytes: args.max_message_mib.saturating_mul(1 << 20),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -91,14 +91,35 @@ pub fn write(dir: &Path, checkpoint: &v1::Checkpoint) -> Result<(), CheckpointEr
 
 /// Reads `dir/checkpoint.pb`.
 pub fn read(dir: &Path) -> Result<v1::Checkpoint, CheckpointError> {
+    read_bounded(dir, u64::MAX)
+}
+
+/// Reads `dir/checkpoint.pb`, refusing a file over `most` bytes before reading it: a
+/// results folder is input like any other, and a stray multi-gigabyte file must not be
+/// loaded whole into the master's memory.
+pub fn read_bounded(dir: &Path, most: u64) -> Result<v1::Checkpoint, CheckpointError> {
+    use std::io::Read;
     let path = path_in(dir);
-    let bytes = match std::fs::read(&path) {
-        Ok(bytes) => bytes,
+    let file = match std::fs::File::open(&path) {
+        Ok(file) => file,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(CheckpointError::Missing(dir.to_owned()));
         }
         Err(source) => return Err(CheckpointError::Io { path, source }),
     };
+    let io = |source| CheckpointError::Io {
+        path: path.clone(),
+        source,
+    };
+    let size = file.metadata().map_err(io)?.len();
+    if size > most {
+        return Err(CheckpointError::Invalid(format!(
+            "{} is {size} bytes, more than the {most} a checkpoint of this spec can hold",
+            path.display()
+        )));
+    }
+    let mut bytes = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
+    file.take(most).read_to_end(&mut bytes).map_err(io)?;
     let checkpoint =
         v1::Checkpoint::decode(bytes.as_slice()).map_err(|source| CheckpointError::Decode {
             path: path.clone(),
@@ -154,6 +175,10 @@ mod tests {
         assert!(
             matches!(read(dir.path()), Err(CheckpointError::Version { found }) if found == FORMAT_VERSION + 1)
         );
+        assert!(matches!(
+            read_bounded(dir.path(), 1),
+            Err(CheckpointError::Invalid(message)) if message.contains("more than the 1 ")
+        ));
         remove(dir.path()).expect("removed");
         remove(dir.path()).expect("removing twice is fine");
     }

@@ -29,10 +29,7 @@ pub struct HealthArgs {
 }
 
 pub fn health(args: HealthArgs) -> anyhow::Result<()> {
-    if !(args.timeout_secs.is_finite() && args.timeout_secs > 0.0) {
-        bail!("--timeout-secs must be a positive number of seconds");
-    }
-    let timeout = Duration::from_secs_f64(args.timeout_secs);
+    let timeout = timeout_of(args.timeout_secs)?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -56,6 +53,15 @@ pub fn health(args: HealthArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `--timeout-secs` as a duration: positive, finite, and small enough for a `Duration`
+/// (`Duration::from_secs_f64` panics past about 584 billion years).
+fn timeout_of(seconds: f64) -> anyhow::Result<Duration> {
+    match Duration::try_from_secs_f64(seconds) {
+        Ok(timeout) if seconds > 0.0 => Ok(timeout),
+        _ => bail!("--timeout-secs must be a positive number of seconds (got {seconds})"),
+    }
+}
+
 async fn check(args: &HealthArgs) -> anyhow::Result<ServingStatus> {
     let channel = super::client::connect(&args.master, args.tls_ca.as_deref()).await?;
     let response = HealthClient::new(channel)
@@ -66,4 +72,18 @@ async fn check(args: &HealthArgs) -> anyhow::Result<ServingStatus> {
         .map_err(|status| anyhow::anyhow!("{}: {}", status.code(), status.message()))?
         .into_inner();
     Ok(ServingStatus::try_from(response.status).unwrap_or(ServingStatus::Unknown))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timeouts_that_are_no_duration_are_refused_not_panicked_on() {
+        assert_eq!(timeout_of(1.5).expect("fine"), Duration::from_millis(1500));
+        for bad in [0.0, -1.0, 1e30, f64::INFINITY, f64::NAN, f64::MAX] {
+            let error = timeout_of(bad).expect_err("refused");
+            assert!(error.to_string().contains("--timeout-secs"), "{error}");
+        }
+    }
 }

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use clap::Args;
 use poms_master::config::ExperimentSpec;
+use poms_master::cost::{default_memory_budget, parse_bytes};
 use poms_master::driver::Experiment;
 use poms_master::evaluator::LocalPool;
 use poms_master::log::LogOptions;
@@ -34,6 +35,25 @@ pub struct RunArgs {
     /// spec, log options and files are the folder's own; no spec flags).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "overwrite", "log_all_params"])]
     resume: Option<PathBuf>,
+    #[command(flatten)]
+    memory: MemoryArgs,
+}
+
+/// The memory budget flag of `run`, `sweep` and `serve`.
+#[derive(Debug, Clone, Args)]
+pub struct MemoryArgs {
+    /// Most memory one experiment may hold (e.g. 8GiB, 500MB); a spec whose estimate is
+    /// over it is refused before anything starts [default: half the machine's memory, or
+    /// a container's memory limit if smaller].
+    #[arg(long, env = "POMS_MAX_MEMORY", value_parser = parse_bytes)]
+    max_memory: Option<u64>,
+}
+
+impl MemoryArgs {
+    /// The budget in bytes, the default filled in.
+    pub fn budget(&self) -> u64 {
+        self.max_memory.unwrap_or_else(default_memory_budget)
+    }
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -44,12 +64,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 dir.display()
             );
         }
-        let done = resume(dir, args.threads)?;
+        let done = resume(dir, args.threads, args.memory.budget())?;
         report(&done, dir);
         return Ok(());
     }
     let spec = args.spec.spec()?;
     spec.validate()?;
+    spec.check_cost(args.memory.budget())?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed))
     });
@@ -120,8 +141,10 @@ pub fn execute(
     Ok(finished(&experiment, 0, started, pool.threads()))
 }
 
-/// Continues the interrupted run in `dir` from its checkpoint on the in-process pool.
-pub fn resume(dir: &Path, threads: usize) -> anyhow::Result<Finished> {
+/// Continues the interrupted run in `dir` from its checkpoint on the in-process pool, once
+/// its spec passed the checks a new run's does (`max_memory` bytes the budget).
+pub fn resume(dir: &Path, threads: usize, max_memory: u64) -> anyhow::Result<Finished> {
+    results::read_spec(dir)?.check_cost(max_memory)?;
     let mut interrupted = results::Interrupted::load(dir)?;
     let spec = interrupted.spec().clone();
     let done = interrupted.experiment.evaluations();

@@ -47,14 +47,33 @@ pub struct ServeArgs {
     /// (folders with a checkpoint.pb and no archive export).
     #[arg(long)]
     no_resume: bool,
+    #[command(flatten)]
+    memory: super::run::MemoryArgs,
 }
+
+/// Longest heartbeat timeout: a day (the interval travels to workers as 32-bit
+/// milliseconds, and timers far in the future overflow).
+const MAX_HEARTBEAT_MS: u64 = 86_400_000;
+
+/// Largest `--max-message-mib`: gRPC frames carry a 32-bit length.
+const MAX_MESSAGE_MIB: usize = 4095;
 
 pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
     if args.heartbeat_ms == 0 || args.heartbeat_timeout_ms <= args.heartbeat_ms {
         anyhow::bail!("--heartbeat-timeout-ms must exceed --heartbeat-ms, which must be above 0");
     }
+    if args.heartbeat_timeout_ms > MAX_HEARTBEAT_MS {
+        anyhow::bail!(
+            "--heartbeat-timeout-ms (and --heartbeat-ms) must be at most {MAX_HEARTBEAT_MS} (a day)"
+        );
+    }
     if args.max_chunk == 0 || args.max_message_mib == 0 {
         anyhow::bail!("--max-chunk and --max-message-mib must be at least 1");
+    }
+    if args.max_message_mib > MAX_MESSAGE_MIB {
+        anyhow::bail!(
+            "--max-message-mib must be at most {MAX_MESSAGE_MIB} (gRPC messages carry a 32-bit length)"
+        );
     }
     let tls = match (&args.tls_cert, &args.tls_key) {
         (Some(cert), Some(key)) => Some((
@@ -75,6 +94,7 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
     config.limits = Limits {
         max_batch_size: args.max_batch_size,
         max_chunk: args.max_chunk,
+        max_memory: args.memory.budget(),
     };
     std::fs::create_dir_all(&args.results)
         .with_context(|| format!("creating {}", args.results.display()))?;
@@ -86,6 +106,10 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
         let address = listener.local_addr()?;
         // Readiness line for people, scripts and tests.
         println!("poms-master listening on {address}");
+        tracing::info!(
+            "an experiment may hold up to {} (--max-memory)",
+            poms_master::cost::Bytes(config.limits.max_memory)
+        );
         if config.token.is_none() {
             tracing::warn!("no --token: any client on the network can submit experiments");
         }

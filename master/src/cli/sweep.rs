@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use poms_envs::EnvKind;
 use poms_master::config::{Algo, ExperimentSpec};
-use poms_master::output::ArchiveFiles;
+use poms_master::cost::{default_memory_budget, parse_bytes};
 use poms_master::report::runs::{Completeness, completeness};
 
 use poms_master::log::LogOptions;
@@ -67,6 +67,11 @@ pub struct SweepArgs {
     /// Standard deviation of parameter-space mutation (mape-iso).
     #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
     sigma: f64,
+    /// Most memory one run may hold (e.g. 8GiB); with --master, the master's own
+    /// --max-memory applies instead [default: half the machine's memory, or a container's
+    /// memory limit if smaller].
+    #[arg(long, env = "POMS_MAX_MEMORY", value_parser = parse_bytes, conflicts_with = "master")]
+    max_memory: Option<u64>,
 }
 
 /// A list of seeds, in the order given, without repeats.
@@ -132,17 +137,27 @@ impl SweepArgs {
         spec
     }
 
-    /// Every (algorithm, seed) spec, algorithm-major, each validated before anything runs.
+    /// Every (algorithm, seed) spec, algorithm-major, each validated (and, run in this
+    /// process, its memory estimate checked) before anything runs.
     fn plan(&self) -> anyhow::Result<Vec<ExperimentSpec>> {
         let mut plan = Vec::new();
         for &algo in &self.algos {
             for &seed in &self.seeds.0 {
                 let spec = self.spec(algo, seed);
                 spec.validate()?;
+                if self.master.is_none() {
+                    spec.check_cost(self.budget())
+                        .with_context(|| format!("{}-{}-seed{seed}", spec.env, spec.algo))?;
+                }
                 plan.push(spec);
             }
         }
         Ok(plan)
+    }
+
+    /// The memory budget of one run in this process, bytes.
+    fn budget(&self) -> u64 {
+        self.max_memory.unwrap_or_else(default_memory_budget)
     }
 }
 
@@ -202,7 +217,7 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
             Completeness::Partial(reason) => {
                 if has_checkpoint_of(&dir, &spec) {
                     println!("{label}: partial run ({reason}), resuming from its checkpoint");
-                    let done = resume(&dir, args.threads)
+                    let done = resume(&dir, args.threads, args.budget())
                         .with_context(|| format!("resuming {}", dir.display()))?;
                     println!(
                         "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
@@ -263,19 +278,8 @@ fn has_checkpoint_of(dir: &Path, spec: &ExperimentSpec) -> bool {
 
 /// Removes the files of a partial run so that nothing stale survives the re-run.
 fn clear_run(dir: &Path) -> anyhow::Result<()> {
-    let files = ArchiveFiles::in_dir(dir);
-    for path in [
-        files.csv,
-        files.params,
-        dir.join("coverage.csv"),
-        dir.join("spec.toml"),
-        poms_master::checkpoint::path_in(dir),
-    ] {
-        if path.exists() {
-            std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
-        }
-    }
-    Ok(())
+    poms_master::results::remove_run_files(dir)
+        .with_context(|| format!("clearing {}", dir.display()))
 }
 
 #[cfg(test)]

@@ -157,8 +157,11 @@ impl LogWriter {
         }
         log.sync()?;
         std::fs::rename(&temporary, path).map_err(io(path))?;
-        log.opened = Instant::now()
-            .checked_sub(Duration::from_secs_f64(position.elapsed_seconds.max(0.0)))
+        // The checkpoint is a file: an elapsed time that is no duration (negative,
+        // infinite, NaN, beyond `Duration`) restarts the clock rather than panicking.
+        log.opened = Duration::try_from_secs_f64(position.elapsed_seconds)
+            .ok()
+            .and_then(|elapsed| Instant::now().checked_sub(elapsed))
             .unwrap_or_else(Instant::now);
         Ok(log)
     }

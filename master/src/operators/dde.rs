@@ -302,7 +302,6 @@ mod tests {
     use super::*;
     use crate::config::{Algo, ExperimentSpec};
     use crate::rng::{Stream, stream};
-    use poms_envs::{DescriptorAxis, Evaluation, Status};
 
     const SHAPE: PolicyShape = PolicyShape {
         inputs: 3,
@@ -318,23 +317,11 @@ mod tests {
     fn setup(cells: usize) -> (Dde, GridArchive) {
         let settings = ExperimentSpec::tiny(Algo::Dde, 400, 1, 2).manifold_settings();
         let dde = Dde::new(SHAPE, settings);
-        let axes = [DescriptorAxis {
-            name: "x",
-            low: 0.0,
-            high: 100.0,
-            bins: 100,
-        }];
-        let mut archive = GridArchive::new(&axes);
         let mut rng = stream(7, Stream::Archive);
-        for c in 0..cells {
-            let params = sampling::uniform(SHAPE.param_count(), &mut rng);
-            let evaluation = Evaluation {
-                status: Status::Ok,
-                steps: 1,
-                descriptor: vec![c as f32 + 0.5],
-            };
-            archive.offer(&params, &evaluation, &mut rng);
-        }
+        let rows: Vec<Vec<f32>> = (0..cells)
+            .map(|_| sampling::uniform(SHAPE.param_count(), &mut rng))
+            .collect();
+        let archive = crate::archive::testing::line_archive(&rows);
         (dde, archive)
     }
 

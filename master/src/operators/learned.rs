@@ -499,7 +499,6 @@ mod tests {
     use crate::config::TrainSchedule;
     use crate::manifold::train::tests::manifold_data;
     use crate::rng::{Stream, stream};
-    use poms_envs::{DescriptorAxis, Evaluation, Status};
 
     const P: usize = 60;
 
@@ -519,37 +518,7 @@ mod tests {
         }
     }
 
-    fn axis() -> [DescriptorAxis; 1] {
-        [DescriptorAxis {
-            name: "x",
-            low: 0.0,
-            high: 100.0,
-            bins: 100,
-        }]
-    }
-
-    fn put(
-        archive: &mut GridArchive,
-        cell: usize,
-        params: &[f32],
-        rng: &mut ChaCha8Rng,
-    ) -> Insertion {
-        let evaluation = Evaluation {
-            status: Status::Ok,
-            steps: 1,
-            descriptor: vec![cell as f32 + 0.5],
-        };
-        archive.offer(params, &evaluation, rng)
-    }
-
-    fn archive_of(rows: &[Vec<f32>]) -> GridArchive {
-        let mut archive = GridArchive::new(&axis());
-        let mut rng = stream(0, Stream::Archive);
-        for (cell, row) in rows.iter().enumerate() {
-            put(&mut archive, cell, row, &mut rng);
-        }
-        archive
-    }
+    use crate::archive::testing::{line_archive as archive_of, offer_at as put};
 
     fn child(params: Vec<f32>, origin: Origin) -> Candidate {
         Candidate {

@@ -28,26 +28,9 @@ pub fn uniform_parents(archive: &GridArchive, count: usize, rng: &mut ChaCha8Rng
 mod tests {
     use super::*;
     use crate::rng::{Stream, stream};
-    use poms_envs::{DescriptorAxis, Evaluation, Status};
 
     fn archive_with(cells: usize) -> GridArchive {
-        let axes = [DescriptorAxis {
-            name: "x",
-            low: 0.0,
-            high: 100.0,
-            bins: 100,
-        }];
-        let mut archive = GridArchive::new(&axes);
-        let mut rng = stream(0, Stream::Archive);
-        for c in 0..cells {
-            let evaluation = Evaluation {
-                status: Status::Ok,
-                steps: 1,
-                descriptor: vec![c as f32 + 0.5],
-            };
-            archive.offer(&[0.0], &evaluation, &mut rng);
-        }
-        archive
+        crate::archive::testing::line_archive(&vec![vec![0.0]; cells])
     }
 
     #[test]

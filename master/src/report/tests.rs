@@ -230,7 +230,10 @@ fn a_manifold_variant_is_reported_apart_from_the_default() {
     iso.manifold.schedule = crate::config::TrainSchedule::Fast;
     let label = |dir: &Path| runs::read_spec_fields(dir).expect("reads").1;
     assert_eq!(label(&write("plain", &plain)), "poms");
-    assert_eq!(label(&write("authors", &authors)), "poms [authors, at-insertion]");
+    assert_eq!(
+        label(&write("authors", &authors)),
+        "poms [authors, at-insertion]"
+    );
     // Algorithms that learn nothing ignore the manifold table.
     assert_eq!(label(&write("iso", &iso)), "mape-iso");
     let _ = std::fs::remove_dir_all(&root);

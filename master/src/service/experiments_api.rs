@@ -33,6 +33,18 @@ impl ExperimentsApi {
     }
 }
 
+/// Longest status message sent: a parser's error can quote a long line of the spec, and
+/// a status travels in an HTTP/2 header.
+const MAX_MESSAGE_CHARS: usize = 2000;
+
+/// `message`, cut to [`MAX_MESSAGE_CHARS`] characters.
+fn bounded_message(message: &str) -> String {
+    match message.char_indices().nth(MAX_MESSAGE_CHARS) {
+        Some((end, _)) => format!("{}… (cut)", &message[..end]),
+        None => message.to_owned(),
+    }
+}
+
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -49,11 +61,15 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
         let entry = tokio::task::spawn_blocking(move || registry.submit(&spec))
             .await
             .map_err(|e| Status::internal(e.to_string()))?
-            .map_err(|error| match error {
-                SubmitError::Parse(_) | SubmitError::Invalid(_) => {
-                    Status::invalid_argument(error.to_string())
+            .map_err(|error| {
+                let message = bounded_message(&error.to_string());
+                match error {
+                    SubmitError::TooLarge { .. }
+                    | SubmitError::Parse(_)
+                    | SubmitError::Invalid(_) => Status::invalid_argument(message),
+                    SubmitError::TooCostly(_) => Status::resource_exhausted(message),
+                    SubmitError::Results(_) => Status::internal(message),
                 }
-                SubmitError::Results(_) => Status::internal(error.to_string()),
             })?;
         Ok(Response::new(v1::SubmitResponse {
             experiment_id: entry.id.clone(),
@@ -142,5 +158,19 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
             }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_messages_are_cut() {
+        assert_eq!(bounded_message("short"), "short");
+        let long = "é".repeat(10 * MAX_MESSAGE_CHARS);
+        let cut = bounded_message(&long);
+        assert!(cut.chars().count() < MAX_MESSAGE_CHARS + 10);
+        assert!(cut.ends_with("(cut)"));
     }
 }

@@ -69,6 +69,7 @@ impl ServeConfig {
             limits: Limits {
                 max_batch_size: 100_000,
                 max_chunk: 256,
+                max_memory: crate::cost::default_memory_budget(),
             },
             resume: true,
         }
@@ -109,6 +110,14 @@ pub async fn serve_with_dispatcher(
         config.limits,
     ));
     let finished = registry.register_finished();
+    let stopped = registry.register_stopped();
+    if stopped > 0 {
+        tracing::info!(
+            stopped,
+            "failed or cancelled experiments under {} (not resumed)",
+            config.results_root.display()
+        );
+    }
     if config.resume {
         let (resumed, failed) = registry.resume_interrupted();
         if !resumed.is_empty() || !failed.is_empty() {

@@ -12,14 +12,17 @@ use super::dispatcher::Dispatcher;
 use super::remote_pool::RemotePool;
 use crate::archive::{GridArchive, Insertion};
 use crate::config::{ExperimentSpec, SpecError};
+use crate::cost::CostError;
 use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use crate::operators::{Candidate, RefitWatcher};
 use crate::output::ArchiveFiles;
 use crate::report::runs::{CoverageRow, read_coverage};
 use crate::results::{self, Interrupted, ResultsError};
+pub use crate::results::{CANCELLED_MARKER, FAILED_MARKER};
 
-/// File a cancelled experiment leaves in its folder, so a restarted master leaves it be.
-pub const CANCELLED_MARKER: &str = "CANCELLED";
+/// Largest spec TOML accepted: a spec is a few hundred bytes, and a parser's error quotes
+/// the offending line, which must stay small enough for a gRPC status.
+pub const MAX_SPEC_BYTES: usize = 64 * 1024;
 
 /// What an experiment thread starts from.
 enum Start {
@@ -36,17 +39,32 @@ pub struct Limits {
     pub max_batch_size: u64,
     /// Most policies sent to a worker in one message.
     pub max_chunk: usize,
+    /// Memory one experiment may hold, bytes (`--max-memory`); see
+    /// [`ExperimentSpec::check_cost`].
+    pub max_memory: u64,
 }
 
 /// Why a submission was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum SubmitError {
+    /// The TOML is larger than any spec.
+    #[error(
+        "the spec is {bytes} bytes, more than the {MAX_SPEC_BYTES} a spec may have; send the \
+         TOML of a spec.toml or a preset"
+    )]
+    TooLarge {
+        /// Its size.
+        bytes: usize,
+    },
     /// The TOML does not describe a spec (unknown field or value, wrong type).
     #[error("invalid spec: {0}")]
     Parse(String),
     /// A field has a value that cannot run.
     #[error(transparent)]
     Invalid(#[from] SpecError),
+    /// The experiment would hold more memory than this master may give it.
+    #[error(transparent)]
+    TooCostly(#[from] CostError),
     /// The results folder could not be created.
     #[error(transparent)]
     Results(#[from] ResultsError),
@@ -193,8 +211,15 @@ impl Registry {
         self.lock().iter().find(|e| e.id == id).cloned()
     }
 
-    /// Validates `spec_toml` and starts the experiment on its own thread.
+    /// Validates `spec_toml`, checks what it would cost against this master's memory
+    /// budget and starts the experiment on its own thread; nothing is created on disk
+    /// before all of that passed.
     pub fn submit(&self, spec_toml: &str) -> Result<Arc<Entry>, SubmitError> {
+        if spec_toml.len() > MAX_SPEC_BYTES {
+            return Err(SubmitError::TooLarge {
+                bytes: spec_toml.len(),
+            });
+        }
         let spec: ExperimentSpec =
             toml::from_str(spec_toml).map_err(|e| SubmitError::Parse(e.to_string()))?;
         spec.validate()?;
@@ -208,6 +233,7 @@ impl Registry {
             }
             .into());
         }
+        spec.check_cost(self.limits.max_memory)?;
         let mut experiments = self.lock();
         let base = format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed);
         let (id, dir) = (1..)
@@ -256,6 +282,48 @@ impl Registry {
         count
     }
 
+    /// Lists the experiments that earlier master processes ended as failed or cancelled
+    /// (folders with a `FAILED` or `CANCELLED` marker and a spec that reads), in that state
+    /// and, for a failed one, with the marker's reason, so `list` and `status` say what
+    /// happened to them. They are not resumed. Returns how many.
+    pub fn register_stopped(&self) -> usize {
+        let mut experiments = self.lock();
+        let mut count = 0;
+        let marked = |dir: &std::path::Path| {
+            !ArchiveFiles::in_dir(dir).csv.exists()
+                && (dir.join(FAILED_MARKER).exists() || dir.join(CANCELLED_MARKER).exists())
+        };
+        for (id, dir) in self.run_folders(marked) {
+            if experiments.iter().any(|e| e.id == id) {
+                continue;
+            }
+            let Some(spec) = spec_in(&dir) else {
+                tracing::warn!(folder = %dir.display(), "skipped: its spec.toml does not read");
+                continue;
+            };
+            let last = read_coverage(&dir)
+                .ok()
+                .and_then(|rows| rows.last().copied());
+            let failure = results::failure_in(&dir);
+            let state = if failure.is_some() {
+                v1::ExperimentState::Failed
+            } else {
+                v1::ExperimentState::Cancelled
+            };
+            let entry = Entry::new(id, spec, dir, state, last.map_or(0, |row| row.evaluations));
+            entry.progress.send_modify(|p| {
+                if let Some(last) = last {
+                    p.filled = last.filled as u64;
+                    p.coverage = last.coverage;
+                }
+                p.error = failure.unwrap_or_default();
+            });
+            experiments.push(Arc::new(entry));
+            count += 1;
+        }
+        count
+    }
+
     /// The folders under the results root that `keep` accepts, with their names (the
     /// experiment ids), sorted.
     fn run_folders(&self, keep: impl Fn(&std::path::Path) -> bool) -> Vec<(String, PathBuf)> {
@@ -277,15 +345,18 @@ impl Registry {
     }
 
     /// Resumes every interrupted experiment under the results root: folders with a spec,
-    /// no archive export and no cancellation mark, left by a master that was killed or
-    /// stopped (from their checkpoint; from the start if they had none yet).
+    /// no archive export and no cancellation or failure mark, left by a master that was
+    /// killed or stopped (from their checkpoint; from the start if they had none yet).
     /// Each keeps its id (its folder's name). Returns the ids resumed and, for folders
-    /// that could not be, why.
+    /// that could not be, why: a folder is input like any other, so one whose spec does
+    /// not read, does not validate, would cost more than the budget, or whose checkpoint
+    /// is damaged is logged and left as it is, and the master serves on.
     pub fn resume_interrupted(&self) -> (Vec<String>, Vec<(PathBuf, ResultsError)>) {
         let interrupted = self.run_folders(|p| {
             p.join("spec.toml").exists()
                 && !ArchiveFiles::in_dir(p).csv.exists()
                 && !p.join(CANCELLED_MARKER).exists()
+                && !p.join(FAILED_MARKER).exists()
         });
         let (mut resumed, mut failed) = (Vec::new(), Vec::new());
         for (id, dir) in interrupted {
@@ -293,7 +364,10 @@ impl Registry {
             if experiments.iter().any(|e| e.id == id) {
                 continue;
             }
-            match Interrupted::load(&dir) {
+            let loaded = results::read_spec(&dir)
+                .and_then(|spec| Ok(spec.check_cost(self.limits.max_memory)?))
+                .and_then(|_| Interrupted::load(&dir));
+            match loaded {
                 Ok(interrupted) => {
                     let entry = self.start(
                         &mut experiments,
@@ -347,21 +421,49 @@ impl Registry {
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     run_experiment(&runner, start, pool);
                 }));
-                if outcome.is_err() {
-                    // A bug, not bad input: report it rather than leave watchers hanging.
-                    runner.progress.send_modify(|p| {
-                        p.state = v1::ExperimentState::Failed as i32;
-                        p.error = "internal error: the experiment thread panicked".into();
-                    });
+                if let Err(payload) = outcome {
+                    // A bug, not bad input: report it rather than leave watchers hanging,
+                    // and keep a restarted master from running into it again.
+                    let reason = format!(
+                        "internal error: the experiment thread panicked: {}",
+                        panic_message(payload.as_ref())
+                    );
+                    fail(&runner, &reason);
                 }
             });
         if let Err(error) = spawned {
-            entry.progress.send_modify(|p| {
-                p.state = v1::ExperimentState::Failed as i32;
-                p.error = format!("could not start a thread: {error}");
-            });
+            fail(&entry, &format!("could not start a thread: {error}"));
         }
         entry
+    }
+}
+
+/// What a panic said, if it said it with a string (as `panic!` and `expect` do).
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> &str {
+    payload
+        .downcast_ref::<&str>()
+        .copied()
+        .or_else(|| payload.downcast_ref::<String>().map(String::as_str))
+        .unwrap_or("(no message)")
+}
+
+/// Ends `entry` as failed because of `reason`: the folder's `FAILED` marker (so a restarted
+/// master lists it as failed rather than resuming it) and the state its watchers see.
+fn fail(entry: &Entry, reason: &str) {
+    if let Err(error) = results::mark_failed(&entry.dir, reason) {
+        tracing::warn!(experiment = %entry.id, "marking the folder failed: {error}");
+    }
+    tracing::warn!(experiment = %entry.id, "experiment failed: {reason}");
+    entry.progress.send_modify(|p| {
+        p.state = v1::ExperimentState::Failed as i32;
+        p.error = reason.to_owned();
+    });
+}
+
+impl Registry {
+    /// The memory budget of one experiment on this master, bytes.
+    pub fn max_memory(&self) -> u64 {
+        self.limits.max_memory
     }
 }
 
@@ -384,10 +486,20 @@ fn run_experiment(entry: &Arc<Entry>, start: Start, mut pool: RemotePool) {
             (interrupted.experiment, outcome)
         }
     };
-    if outcome.is_err() && entry.cancelled.load(Ordering::SeqCst) {
-        // A cancelled experiment is not resumed when the master restarts.
-        if let Err(error) = std::fs::write(entry.dir.join(CANCELLED_MARKER), b"cancelled\n") {
-            tracing::warn!(experiment = %entry.id, "marking the folder cancelled: {error}");
+    let cancelled = entry.cancelled.load(Ordering::SeqCst);
+    match &outcome {
+        Err(_) if cancelled => {
+            // A cancelled experiment is not resumed when the master restarts.
+            if let Err(error) = std::fs::write(entry.dir.join(CANCELLED_MARKER), b"cancelled\n") {
+                tracing::warn!(experiment = %entry.id, "marking the folder cancelled: {error}");
+            }
+        }
+        // Another process holds the folder: it is not this experiment's to mark.
+        Err(ResultsError::InUse(_)) | Ok(()) => {}
+        Err(error) => {
+            if let Err(error) = results::mark_failed(&entry.dir, &error.to_string()) {
+                tracing::warn!(experiment = %entry.id, "marking the folder failed: {error}");
+            }
         }
     }
     entry.set_snapshot(experiment.archive());
@@ -474,6 +586,130 @@ mod tests {
     use super::*;
     use crate::config::Algo;
     use crate::manifold::train::EpochProgress;
+
+    fn registry(root: &std::path::Path, max_memory: u64) -> Registry {
+        Registry::new(
+            Arc::new(Dispatcher::new()),
+            root.to_owned(),
+            Limits {
+                max_batch_size: 100_000,
+                max_chunk: 256,
+                max_memory,
+            },
+        )
+    }
+
+    fn spec_toml(spec: &ExperimentSpec) -> String {
+        toml::to_string(spec).expect("serializes")
+    }
+
+    #[test]
+    fn poisoned_folders_are_skipped_and_failed_ones_listed_not_resumed() {
+        let temp = tempfile::tempdir().expect("temp dir");
+        let root = temp.path();
+        let folder = |name: &str, spec: &str| {
+            let dir = root.join(name);
+            std::fs::create_dir_all(&dir).expect("folder");
+            std::fs::write(dir.join("spec.toml"), spec).expect("spec");
+            dir
+        };
+        let good = spec_toml(&ExperimentSpec::tiny(Algo::MapeIso, 300, 1, 2));
+        folder("garbage", "\u{0}\u{1} not toml [[[");
+        let damaged = folder("damaged", &good);
+        std::fs::write(damaged.join("checkpoint.pb"), b"\xff\xff\xff").expect("write");
+        let mut wide = ExperimentSpec::tiny(Algo::Poms, 300, 1, 2);
+        wide.manifold.hidden_size = 200_000;
+        folder("wide", &spec_toml(&wide));
+        let costly = folder(
+            "costly",
+            &spec_toml(&ExperimentSpec::paper(
+                poms_envs::EnvKind::BipedalWalker,
+                Algo::MapeIso,
+                1000,
+                1,
+            )),
+        );
+        let failed = folder("failed", &good);
+        results::mark_failed(&failed, "the evaluator went away").expect("mark");
+
+        let registry = registry(root, 512 << 20);
+        let (resumed, refused) = registry.resume_interrupted();
+        assert!(resumed.is_empty(), "{resumed:?}");
+        let mut refused: Vec<String> = refused
+            .iter()
+            .map(|(dir, error)| format!("{}: {error}", dir.display()))
+            .collect();
+        refused.sort();
+        assert_eq!(refused.len(), 4, "{refused:?}");
+        assert!(refused[0].contains("costly") && refused[0].contains("--max-memory"));
+        assert!(refused[1].contains("damaged") && refused[1].contains("not a PoMS checkpoint"));
+        assert!(refused[2].contains("garbage"));
+        assert!(refused[3].contains("wide") && refused[3].contains("manifold.hidden_size"));
+        assert!(
+            !costly.join(FAILED_MARKER).exists(),
+            "a refusal is not a failure"
+        );
+
+        assert_eq!(registry.register_stopped(), 1);
+        let listed = registry.get("failed").expect("listed").progress();
+        assert_eq!(listed.state, v1::ExperimentState::Failed as i32);
+        assert_eq!(listed.error, "the evaluator went away");
+        assert_eq!(registry.list().len(), 1);
+    }
+
+    #[test]
+    fn submissions_over_the_limits_are_refused_before_any_folder_exists() {
+        let temp = tempfile::tempdir().expect("temp dir");
+        let registry = registry(temp.path(), 64 << 20);
+        let walker =
+            ExperimentSpec::paper(poms_envs::EnvKind::BipedalWalker, Algo::MapeIso, 1000, 1);
+        match registry.submit(&spec_toml(&walker)) {
+            Err(SubmitError::TooCostly(error)) => {
+                assert!(
+                    error.to_string().contains("archive at full grid"),
+                    "{error}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        let huge = format!("env = \"{}\"\n", "x".repeat(MAX_SPEC_BYTES));
+        assert!(matches!(
+            registry.submit(&huge),
+            Err(SubmitError::TooLarge { .. })
+        ));
+        let mut wide = ExperimentSpec::tiny(Algo::Poms, 300, 1, 2);
+        wide.manifold.hidden_size = 4_000_000_000;
+        match registry.submit(&spec_toml(&wide)) {
+            Err(SubmitError::Invalid(error)) => assert_eq!(error.field, "manifold.hidden_size"),
+            other => panic!("{other:?}"),
+        }
+        assert!(registry.list().is_empty());
+        assert_eq!(std::fs::read_dir(temp.path()).expect("root").count(), 0);
+    }
+
+    #[test]
+    fn a_failure_marks_the_folder_and_tells_the_watchers() {
+        let temp = tempfile::tempdir().expect("temp dir");
+        let entry = Entry::new(
+            "e1".into(),
+            ExperimentSpec::tiny(Algo::MapeIso, 100, 1, 2),
+            temp.path().to_owned(),
+            v1::ExperimentState::Running,
+            0,
+        );
+        let payload: Box<dyn std::any::Any + Send> = Box::new(String::from("index out of bounds"));
+        let reason = format!("internal error: {}", panic_message(payload.as_ref()));
+        fail(&entry, &reason);
+        assert_eq!(entry.progress().state, v1::ExperimentState::Failed as i32);
+        assert_eq!(
+            entry.progress().error,
+            "internal error: index out of bounds"
+        );
+        assert_eq!(
+            results::failure_in(temp.path()).as_deref(),
+            Some("internal error: index out of bounds")
+        );
+    }
 
     #[test]
     fn watchers_see_each_refit_epoch_until_the_next_iteration() {
