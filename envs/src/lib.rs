@@ -14,6 +14,7 @@
 //!   ([`rollout`]), so the master and the worker cannot disagree on rules.
 
 pub mod bipedal;
+mod executor;
 pub mod panda;
 pub mod policy;
 mod rollout;
@@ -22,6 +23,7 @@ pub mod striker2d;
 mod task;
 pub mod wall_contacts;
 
+pub use executor::evaluate_batch;
 pub use policy::{Policy, PolicyShape};
 pub use rollout::{Evaluation, Status, rollout, rollout_traced};
 pub use spec::{DescriptorAxis, EnvKind, EnvSpec, UnknownEnv};

@@ -1,8 +1,10 @@
-//! Runs a batch of rollouts on a fixed number of threads.
+//! Runs a batch of rollouts on a fixed number of threads: the one executor behind the
+//! master's in-process pool and the worker, which is why embedded and distributed runs
+//! agree bit for bit.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use poms_envs::{EnvSpec, Evaluation, rollout};
+use crate::{EnvSpec, Evaluation, rollout};
 
 /// Evaluates every policy of `batch` with `rollout(env, policy, task_seed)` on `threads`
 /// scoped threads (at least one) and returns the evaluations in batch order.
@@ -53,7 +55,7 @@ pub fn evaluate_batch<P: AsRef<[f32]> + Sync>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use poms_envs::EnvKind;
+    use crate::EnvKind;
 
     #[test]
     fn thread_count_does_not_change_results() {

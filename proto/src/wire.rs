@@ -1,10 +1,11 @@
 //! Conversions between `poms.v1` wire messages and `poms-envs` domain types.
 //!
-//! They live here because the worker is the first crate that depends on both `poms-proto`
-//! and `poms-envs` (which depend on nothing of ours); the master reuses them.
+//! They live in the wire crate (which depends on `poms-envs`, the domain) so that the
+//! master and the worker share one definition without the master depending on the worker.
 
 use poms_envs::{EnvKind, EnvSpec, Evaluation, Status};
-use poms_proto::v1;
+
+use crate::v1;
 
 /// The wire value of `kind`.
 pub fn env_to_wire(kind: EnvKind) -> v1::Env {
