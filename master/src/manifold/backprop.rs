@@ -243,7 +243,8 @@ fn flat(first: (Vec<f32>, Vec<f32>), later: [Vec<f32>; 6]) -> Vec<Vec<f32>> {
 
 /// The loss `Σ‖D(E(x)) − x‖² / rows` of the minibatch `x` (one policy per row, standard
 /// layout) and its gradient for every weight and bias of `layers` (encoder hidden,
-/// bottleneck, decoder hidden, output), in [`super::autoencoder::Autoencoder::flat_weights`] order.
+/// bottleneck, decoder hidden, output), in
+/// [`super::autoencoder::Autoencoder::flat_weights`] order.
 pub fn loss_and_gradients(layers: &[Dense; 4], x: ArrayView2<'_, f32>) -> (f32, Vec<Vec<f32>>) {
     let parts = [row_pass(layers, x, x.nrows())];
     let first = first_gradients(&parts, x);
