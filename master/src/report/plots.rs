@@ -52,8 +52,21 @@ pub const PALETTE: [RGBColor; 8] = [
     RGBColor(0x99, 0x99, 0x99),
 ];
 
+/// Colours for names outside the paper's eight (variants such as `poms [authors]`): Paul
+/// Tol's muted scheme, distinct from every [`PALETTE`] colour.
+pub const EXTRA_PALETTE: [RGBColor; 8] = [
+    RGBColor(0xCC, 0x66, 0x77),
+    RGBColor(0x33, 0x22, 0x88),
+    RGBColor(0x44, 0xAA, 0x99),
+    RGBColor(0x99, 0x99, 0x33),
+    RGBColor(0x88, 0x22, 0x55),
+    RGBColor(0x88, 0xCC, 0xEE),
+    RGBColor(0xAA, 0x44, 0x99),
+    RGBColor(0xDD, 0xCC, 0x77),
+];
+
 /// The colour of `algo`: the paper's methods keep one colour across every figure; other
-/// names take the palette in order of `index` (their position in the figure's list).
+/// names take [`EXTRA_PALETTE`] in order of `index` (their position in the figure's list).
 pub fn colour_of(algo: &str, index: usize) -> RGBColor {
     const PREFERRED: [&str; 8] = [
         "poms",
@@ -67,7 +80,7 @@ pub fn colour_of(algo: &str, index: usize) -> RGBColor {
     ];
     match PREFERRED.iter().position(|p| *p == algo) {
         Some(i) => PALETTE[i],
-        None => PALETTE[index % PALETTE.len()],
+        None => EXTRA_PALETTE[index % EXTRA_PALETTE.len()],
     }
 }
 
