@@ -20,6 +20,9 @@ pub enum EvaluatorError {
     /// The evaluator was shut down or lost every way to run work.
     #[error("evaluator unavailable: {0}")]
     Unavailable(String),
+    /// Part of the batch could not be evaluated: every attempt's results were rejected.
+    #[error("evaluation failed: {0}")]
+    Rejected(String),
 }
 
 /// Something that turns parameter vectors into evaluations.
@@ -63,7 +66,7 @@ impl Evaluator for LocalPool {
         task_seed: u64,
         batch: &[Vec<f32>],
     ) -> Result<Vec<Evaluation>, EvaluatorError> {
-        Ok(poms_worker::evaluate_batch(
+        Ok(poms_envs::evaluate_batch(
             env,
             task_seed,
             batch,

@@ -110,6 +110,104 @@ pub fn evaluation_from_wire(
     })
 }
 
+/// Why a worker cannot run a batch as its header describes it. Checked before anything is
+/// allocated for the batch, so a wrong header costs nothing but the message itself.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MalformedBatch {
+    /// The env is not one this build knows.
+    #[error(
+        "batch {batch_id} names env {env}, unknown to this worker; run a worker of the \
+         master's version"
+    )]
+    UnknownEnv {
+        /// The batch.
+        batch_id: u64,
+        /// The wire value.
+        env: i32,
+    },
+    /// The parameters per policy disagree with this build's env.
+    #[error(
+        "batch {batch_id} has {got} parameters per policy, {env} takes {expected} in this \
+         worker; master and worker disagree on the env: run a worker of the master's version"
+    )]
+    ParamCount {
+        /// The batch.
+        batch_id: u64,
+        /// The env.
+        env: EnvKind,
+        /// The env's parameter count here.
+        expected: usize,
+        /// The header's.
+        got: u32,
+    },
+    /// More policies than any batch may hold.
+    #[error("batch {batch_id} claims {count} policies, more than the {limit} a batch may hold")]
+    TooMany {
+        /// The batch.
+        batch_id: u64,
+        /// The header's count.
+        count: u32,
+        /// [`crate::MAX_BATCH_POLICIES`].
+        limit: u32,
+    },
+    /// The parameter bytes do not match `count × param_count × 4`.
+    #[error(
+        "batch {batch_id} carries {got} parameter bytes, its header says {count} × \
+         {param_count} f32 values ({expected} bytes)"
+    )]
+    Length {
+        /// The batch.
+        batch_id: u64,
+        /// Policies in the header.
+        count: u32,
+        /// Parameters per policy in the header.
+        param_count: u32,
+        /// Bytes the header implies.
+        expected: u64,
+        /// Bytes received.
+        got: usize,
+    },
+}
+
+/// Checks a batch's header against this build's envs and its own payload, and returns the
+/// env to run it on: a known env, `param_count` equal to the env's, at most
+/// [`crate::MAX_BATCH_POLICIES`] policies, and exactly `count × param_count × 4` bytes.
+pub fn check_batch(batch: &v1::EvaluationBatch) -> Result<EnvSpec, MalformedBatch> {
+    let batch_id = batch.batch_id;
+    let kind = env_from_wire(batch.env).ok_or(MalformedBatch::UnknownEnv {
+        batch_id,
+        env: batch.env,
+    })?;
+    let env = kind.spec();
+    if batch.param_count as usize != env.param_count() {
+        return Err(MalformedBatch::ParamCount {
+            batch_id,
+            env: kind,
+            expected: env.param_count(),
+            got: batch.param_count,
+        });
+    }
+    if batch.count > crate::MAX_BATCH_POLICIES {
+        return Err(MalformedBatch::TooMany {
+            batch_id,
+            count: batch.count,
+            limit: crate::MAX_BATCH_POLICIES,
+        });
+    }
+    // u64 arithmetic: 100,000 × u32::MAX × 4 fits; usize might not on 32-bit targets.
+    let expected = u64::from(batch.count) * u64::from(batch.param_count) * 4;
+    if batch.params.len() as u64 != expected {
+        return Err(MalformedBatch::Length {
+            batch_id,
+            count: batch.count,
+            param_count: batch.param_count,
+            expected,
+            got: batch.params.len(),
+        });
+    }
+    Ok(env)
+}
+
 /// `major.minor` of a version string; peers must agree on it.
 pub fn compatible_versions(a: &str, b: &str) -> bool {
     fn major_minor(v: &str) -> Vec<&str> {
@@ -161,6 +259,48 @@ mod tests {
             evaluation_from_wire(&env, &unknown),
             Err(MalformedEvaluation::Status(42))
         );
+    }
+
+    #[test]
+    fn batch_headers_are_checked_before_anything_is_allocated() {
+        let env = EnvKind::Striker2d.spec();
+        let good = v1::EvaluationBatch {
+            batch_id: 7,
+            experiment_id: "e".into(),
+            env: env_to_wire(EnvKind::Striker2d) as i32,
+            task_seed: 0,
+            param_count: env.param_count() as u32,
+            count: 2,
+            params: vec![0u8; 2 * env.param_count() * 4].into(),
+        };
+        assert_eq!(check_batch(&good).map(|e| e.kind), Ok(EnvKind::Striker2d));
+        let unknown = v1::EvaluationBatch {
+            env: 99,
+            ..good.clone()
+        };
+        assert!(matches!(
+            check_batch(&unknown),
+            Err(MalformedBatch::UnknownEnv { env: 99, .. })
+        ));
+        let wrong_params = v1::EvaluationBatch {
+            param_count: 3,
+            ..good.clone()
+        };
+        assert!(matches!(
+            check_batch(&wrong_params),
+            Err(MalformedBatch::ParamCount { got: 3, .. })
+        ));
+        let huge = v1::EvaluationBatch {
+            count: u32::MAX,
+            ..good.clone()
+        };
+        assert!(matches!(
+            check_batch(&huge),
+            Err(MalformedBatch::TooMany { .. })
+        ));
+        let short = v1::EvaluationBatch { count: 3, ..good };
+        let error = check_batch(&short).expect_err("3 policies in the bytes of 2");
+        assert!(error.to_string().contains("parameter bytes"), "{error}");
     }
 
     #[test]

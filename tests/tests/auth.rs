@@ -5,9 +5,13 @@ use poms_tests::{Server, master, master_output, small_spec, temp_dir};
 #[test]
 fn clients_and_workers_without_the_token_are_refused() {
     let dir = temp_dir("auth");
-    let server = Server::start(&dir, "127.0.0.1:0", &["--token", "correct-horse"]);
+    let server = Server::start(
+        &dir,
+        "127.0.0.1:0",
+        &["--token", "correct-horse-battery-staple"],
+    );
     let spec = small_spec("500", "1");
-    for token in [None, Some("wrong")] {
+    for token in [None, Some("wrong-but-long-enough-token")] {
         let mut args: Vec<&str> = vec!["submit", "--master", &server.url];
         args.extend(spec.iter().map(String::as_str));
         if let Some(t) = token {
@@ -26,7 +30,13 @@ fn clients_and_workers_without_the_token_are_refused() {
     assert!(!ok, "a worker without the token must exit with an error");
     let log = std::fs::read_to_string(dir.join("intruder.log")).expect("worker log");
     assert!(log.contains("UNAUTHENTICATED"), "{log}");
-    let listing = master(&["list", "--master", &server.url, "--token", "correct-horse"]);
+    let listing = master(&[
+        "list",
+        "--master",
+        &server.url,
+        "--token",
+        "correct-horse-battery-staple",
+    ]);
     assert_eq!(
         String::from_utf8_lossy(&listing.stdout).trim(),
         "no experiments"

@@ -1,8 +1,9 @@
 //! The docker-compose topology, stood in for on this machine (which has no container
 //! engine): one master and 3 workers as separate processes started from the very
 //! arguments `docker-compose.yml` gives the `master` and `worker` services, with the
-//! environment of their `env_file` (the committed `deploy/poms.env.example`, so the token
-//! is on). An experiment is submitted and watched with the client subcommands, as
+//! environment of their `env_file` (the committed `deploy/poms.env.example` with its
+//! placeholder token replaced by a random one, as the README's set-up step does, so the
+//! token is on). An experiment is submitted and watched with the client subcommands, as
 //! `docker compose run --rm master poms-master submit ...` would.
 //!
 //! The only rewrites, the ones a container network makes for free:
@@ -47,12 +48,20 @@ fn service(compose: &Value, name: &str) -> Service {
         "no service `{name}` in docker-compose.yml"
     );
     let command = strings(&service["command"], &format!("services.{name}.command"));
-    // The env_file is git-ignored (it holds the real token); its committed example stands in.
+    // The env_file is git-ignored (it holds the real token); its committed example stands
+    // in, with the README's step applied: the placeholder token replaced by a random one.
     let env = match &service["env_file"] {
         Value::Null => Vec::new(),
         files => strings(files, "env_file")
             .iter()
             .flat_map(|file| read_env_file(&example_of(file)))
+            .map(|(name, value)| {
+                if name == "POMS_TOKEN" {
+                    (name, random_token())
+                } else {
+                    (name, value)
+                }
+            })
             .collect(),
     };
     let healthcheck = match &service["healthcheck"]["test"] {
@@ -69,6 +78,20 @@ fn service(compose: &Value, name: &str) -> Service {
         env,
         healthcheck,
     }
+}
+
+/// What `openssl rand -hex 16` gives in the README's set-up step: 32 hex digits, the same
+/// for every service of this test (they share the env file).
+fn random_token() -> String {
+    static TOKEN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TOKEN
+        .get_or_init(|| {
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos());
+            format!("{:016x}{:016x}", std::process::id(), nanos as u64)
+        })
+        .clone()
 }
 
 fn example_of(env_file: &str) -> PathBuf {

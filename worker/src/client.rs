@@ -19,8 +19,8 @@ use tokio::time::{Instant, interval, sleep, timeout};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 
-use crate::auth::{BearerToken, InvalidToken};
-use crate::wire;
+use poms_proto::auth::{self, BearerToken, TokenError};
+use poms_proto::wire;
 
 /// Everything a worker needs to know.
 #[derive(Debug, Clone)]
@@ -31,7 +31,8 @@ pub struct WorkerConfig {
     pub worker_id: String,
     /// Rollout threads.
     pub threads: usize,
-    /// Most batches held at once (one evaluating, the rest waiting).
+    /// Most batches held at once (one evaluating, the rest waiting); at most
+    /// [`poms_proto::MAX_WORKER_CREDIT`] (larger values are clamped to it).
     pub prefetch: u32,
     /// Bearer token, if the master requires one.
     pub token: Option<String>,
@@ -51,7 +52,7 @@ pub enum WorkerError {
     Endpoint(#[from] tonic::transport::Error),
     /// The token cannot be sent.
     #[error(transparent)]
-    Token(#[from] InvalidToken),
+    Token(#[from] TokenError),
     /// The master refused the token.
     #[error(
         "the master refused this worker's token (UNAUTHENTICATED): set --token or POMS_TOKEN to the master's token"
@@ -87,6 +88,17 @@ pub async fn run(
     let stats = Arc::new(Mutex::new(WorkerStats::default()));
     let endpoint = endpoint(&config)?;
     let token = BearerToken::new(config.token.as_deref())?;
+    if config.token.is_some() && auth::token_in_clear_to(&config.master) {
+        auth::warn_token_in_clear(&format!("to {}", config.master));
+    }
+    if config.prefetch > poms_proto::MAX_WORKER_CREDIT {
+        tracing::warn!(
+            "--prefetch {} is more than the {} batches a master lets one worker hold; using {}",
+            config.prefetch,
+            poms_proto::MAX_WORKER_CREDIT,
+            poms_proto::MAX_WORKER_CREDIT
+        );
+    }
     let initial_backoff = Duration::from_millis(100);
     let mut backoff = initial_backoff;
     loop {
@@ -145,13 +157,13 @@ async fn session(
     let (outbox, outbox_rx) = mpsc::channel::<v1::WorkerMessage>(64);
     let hello = v1::Hello {
         worker_id: config.worker_id.clone(),
-        threads: config.threads as u32,
+        threads: u32::try_from(config.threads).unwrap_or(u32::MAX),
         version: env!("CARGO_PKG_VERSION").to_owned(),
     };
     // The channel was just made with room for 64 messages: these two cannot fail.
     let _ = outbox.try_send(send_kind(worker_message::Kind::Hello(hello)));
     let _ = outbox.try_send(send_kind(worker_message::Kind::Credit(v1::Credit {
-        batches: config.prefetch.max(1),
+        batches: config.prefetch.clamp(1, poms_proto::MAX_WORKER_CREDIT),
     })));
 
     let mut client = WorkersClient::with_interceptor(channel, token)
@@ -285,32 +297,77 @@ async fn compute_loop(
     Ok(())
 }
 
-/// Runs one batch. A batch this build cannot run means master and worker disagree on the
-/// protocol: that is fatal, not something to paper over with fake results.
+/// Runs one batch. A batch this build cannot run as its header describes it (an unknown
+/// env, a parameter count other than the env's, a byte length that does not match) means
+/// master and worker disagree on the protocol: it is checked before anything is allocated
+/// for it, logged, and answered with no evaluations, which the master takes as "this
+/// worker cannot run it" (it tries another worker, and fails the experiment with a message
+/// if none can). Fake results would be worse: they would enter the archive.
 fn evaluate(
     batch: v1::EvaluationBatch,
     threads: usize,
 ) -> Result<v1::EvaluationResult, WorkerError> {
-    let kind = wire::env_from_wire(batch.env).ok_or_else(|| {
-        WorkerError::Incompatible(format!(
-            "batch {} names env {}, unknown to this worker",
-            batch.batch_id, batch.env
-        ))
-    })?;
-    let env = kind.spec();
-    let param_count = batch.param_count as usize;
-    let count = batch.count as usize;
-    let values = poms_proto::unpack_f32(&batch.params, count.saturating_mul(param_count))
-        .map_err(|e| WorkerError::Incompatible(format!("batch {}: {e}", batch.batch_id)))?;
-    let policies: Vec<&[f32]> = if param_count == 0 {
-        vec![&[][..]; count]
-    } else {
-        values.chunks_exact(param_count).collect()
+    let env = match wire::check_batch(&batch) {
+        Ok(env) => env,
+        Err(problem) => {
+            tracing::error!(batch = batch.batch_id, experiment = %batch.experiment_id, "cannot run this batch: {problem}");
+            return Ok(v1::EvaluationResult {
+                batch_id: batch.batch_id,
+                experiment_id: batch.experiment_id,
+                evaluations: Vec::new(),
+            });
+        }
     };
-    let evaluations = crate::evaluate_batch(&env, batch.task_seed, &policies, threads);
+    let param_count = env.param_count();
+    let values = poms_proto::unpack_f32(&batch.params, batch.count as usize * param_count)
+        .map_err(|e| WorkerError::Incompatible(format!("batch {}: {e}", batch.batch_id)))?;
+    // check_batch refused a zero parameter count (no env has one), so chunks are whole
+    // policies.
+    let policies: Vec<&[f32]> = values.chunks_exact(param_count.max(1)).collect();
+    let evaluations = poms_envs::evaluate_batch(&env, batch.task_seed, &policies, threads);
     Ok(v1::EvaluationResult {
         batch_id: batch.batch_id,
         experiment_id: batch.experiment_id,
         evaluations: evaluations.iter().map(wire::evaluation_to_wire).collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use poms_envs::EnvKind;
+
+    fn batch(count: u32, param_count: u32, bytes: usize) -> v1::EvaluationBatch {
+        v1::EvaluationBatch {
+            batch_id: 3,
+            experiment_id: "e".into(),
+            env: wire::env_to_wire(EnvKind::Striker2d) as i32,
+            task_seed: 0,
+            param_count,
+            count,
+            params: vec![0u8; bytes].into(),
+        }
+    }
+
+    #[test]
+    fn a_batch_with_a_wrong_header_is_answered_empty_without_allocating() {
+        let params = EnvKind::Striker2d.spec().param_count() as u32;
+        let good = evaluate(batch(2, params, 2 * params as usize * 4), 1).expect("runs");
+        assert_eq!(good.evaluations.len(), 2);
+        for bad in [
+            // A count that would allocate terabytes if believed.
+            batch(u32::MAX, params, 8),
+            batch(u32::MAX, 0, 0),
+            batch(2, params + 1, 2 * (params as usize + 1) * 4),
+            batch(2, params, 7),
+            v1::EvaluationBatch {
+                env: 42,
+                ..batch(1, params, params as usize * 4)
+            },
+        ] {
+            let answer = evaluate(bad, 1).expect("answered, not fatal");
+            assert_eq!(answer.batch_id, 3);
+            assert!(answer.evaluations.is_empty());
+        }
+    }
 }

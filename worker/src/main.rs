@@ -23,7 +23,8 @@ struct Args {
     /// Name in the master's logs [default: HOSTNAME-PID].
     #[arg(long, env = "POMS_WORKER_ID")]
     id: Option<String>,
-    /// Batches held at once (one evaluating, the rest queued).
+    /// Batches held at once (one evaluating, the rest queued); a master lets a worker
+    /// hold at most 16, so larger values are clamped.
     #[arg(long, default_value_t = 2)]
     prefetch: u32,
     /// PEM CA certificate to trust for a TLS master.

@@ -6,9 +6,9 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use poms_master::manifold::train::EpochProgress;
+use poms_proto::auth::{self, BearerToken};
 use poms_proto::v1;
 use poms_proto::v1::experiments_client::ExperimentsClient;
-use poms_worker::auth::BearerToken;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 
@@ -57,8 +57,11 @@ impl Connection {
     }
 
     async fn client(&self) -> anyhow::Result<Client> {
-        let channel = connect(&self.master, self.tls_ca.as_deref()).await?;
         let token = BearerToken::new(self.token.as_deref())?;
+        if self.token.is_some() && auth::token_in_clear_to(&self.master) {
+            auth::warn_token_in_clear(&format!("to {}", self.master));
+        }
+        let channel = connect(&self.master, self.tls_ca.as_deref()).await?;
         Ok(
             ExperimentsClient::with_interceptor(channel, token)
                 .max_decoding_message_size(256 << 20),

@@ -40,7 +40,8 @@ pub struct ServeArgs {
     /// Largest batch_size a submitted spec may ask for.
     #[arg(long, default_value_t = 100_000)]
     max_batch_size: u64,
-    /// Most policies sent to a worker in one message.
+    /// Most policies sent to a worker in one message (a message of that many policies of
+    /// the largest env must fit in --max-message-mib).
     #[arg(long, default_value_t = 256)]
     max_chunk: usize,
     /// Do not resume the interrupted experiments found under --results at start-up
@@ -96,6 +97,7 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
         max_chunk: args.max_chunk,
         max_memory: args.memory.budget(),
     };
+    config.validate()?;
     std::fs::create_dir_all(&args.results)
         .with_context(|| format!("creating {}", args.results.display()))?;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
@@ -112,6 +114,8 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
         );
         if config.token.is_none() {
             tracing::warn!("no --token: any client on the network can submit experiments");
+        } else if config.tls.is_none() && poms_proto::auth::token_in_clear_on(address) {
+            poms_proto::auth::warn_token_in_clear(&format!("to this master on {address}"));
         }
         serve(config, listener, super::shutdown_signal()).await?;
         tracing::info!("server stopped");

@@ -650,7 +650,7 @@ fn verify_cells(
     } else {
         options.threads
     };
-    let results = poms_worker::evaluate_batch(&env, spec.task_seed, &batch, threads);
+    let results = poms_envs::evaluate_batch(&env, spec.task_seed, &batch, threads);
     elites
         .iter()
         .zip(results)

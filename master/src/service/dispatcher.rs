@@ -3,10 +3,18 @@
 //! Every evaluator request is cut into chunks, each with a batch id unique for the life of
 //! the master. A chunk is in exactly one place: the queue, or in flight at one worker.
 //! A result is accepted only from the worker that holds the chunk and only once; anything
-//! else (a late result after a re-queue, a duplicate) is dropped. A malformed result, or
-//! a worker that goes away, puts the chunk back at the front of the queue. All state sits
-//! behind one mutex and every change ends with `pump`, which hands queued chunks to
-//! workers with spare credit, so there is no dispatcher task to keep alive.
+//! else (a late result after a re-queue, a duplicate, an id the worker never held) is
+//! dropped. A malformed result, or a worker that goes away, puts the chunk back at the
+//! front of the queue. All state sits behind one mutex and every change ends with `pump`,
+//! which hands queued chunks to workers with spare credit, so there is no dispatcher task
+//! to keep alive.
+//!
+//! Workers are not trusted: one holds at most [`poms_proto::MAX_WORKER_CREDIT`] batches
+//! whatever credit it asks for; a thread count counts for at most [`MAX_WORKER_THREADS`];
+//! a rejected chunk goes next to a worker that has not rejected it when one is connected
+//! (so one broken worker cannot fail an experiment), and a chunk rejected
+//! [`MAX_CHUNK_REJECTIONS`] times fails its evaluator's request with the last problem
+//! instead of circulating forever.
 
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::sync::Mutex;
@@ -15,6 +23,17 @@ use std::sync::mpsc;
 use poms_envs::{EnvSpec, Evaluation};
 use poms_proto::v1;
 use tokio::sync::mpsc::UnboundedSender;
+
+/// Times a chunk's results may be rejected (malformed, or the worker could not run it)
+/// before its request fails. Results are computed by the same code on every worker, so
+/// one rejection already means a broken or hostile worker, and each re-send goes to
+/// another worker while one has not tried it: five failures mean no worker can run it.
+pub const MAX_CHUNK_REJECTIONS: u32 = 5;
+
+/// Most threads one worker's `Hello` counts for. Threads only size chunks (smaller chunks
+/// for more threads), so a worker claiming billions would cut batches into one-policy
+/// chunks; 1024 is beyond any machine a worker runs on today.
+pub const MAX_WORKER_THREADS: u32 = 1024;
 
 /// One answered chunk, delivered to the evaluator that asked for it.
 #[derive(Debug)]
@@ -25,6 +44,27 @@ pub struct ChunkReply {
     pub evaluations: Vec<Evaluation>,
 }
 
+/// A chunk that no worker could answer with acceptable results.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "batch {batch_id} of experiment {experiment_id}: its results were rejected {attempts} \
+     times (last: {problem}); the workers cannot run this master's batches: check their \
+     logs, and run workers of the master's version"
+)]
+pub struct ChunkFailed {
+    /// The chunk's batch id.
+    pub batch_id: u64,
+    /// Its experiment.
+    pub experiment_id: String,
+    /// Rejections it had.
+    pub attempts: u32,
+    /// The last rejection's reason.
+    pub problem: String,
+}
+
+/// What an evaluator hears about one of its chunks.
+pub type ChunkOutcome = Result<ChunkReply, ChunkFailed>;
+
 /// A connected worker, as the dispatcher tracks it.
 pub type WorkerId = u64;
 
@@ -32,8 +72,10 @@ struct Chunk {
     message: v1::EvaluationBatch,
     env: EnvSpec,
     offset: usize,
-    reply: mpsc::Sender<ChunkReply>,
+    reply: mpsc::Sender<ChunkOutcome>,
     holder: Option<WorkerId>,
+    /// Workers whose results for it were rejected (it goes to others first).
+    rejected_by: Vec<WorkerId>,
 }
 
 struct Worker {
@@ -41,6 +83,9 @@ struct Worker {
     threads: u32,
     credits: u32,
     holding: HashSet<u64>,
+    /// Chunks abandoned (cancelled) while this worker held them: its late results for
+    /// them are expected and dropped quietly.
+    released: HashSet<u64>,
     outbox: UnboundedSender<v1::MasterMessage>,
 }
 
@@ -67,6 +112,8 @@ pub struct Counters {
     pub rejected: u64,
     /// Chunks re-queued because their worker left.
     pub requeued: u64,
+    /// Chunks given up after [`MAX_CHUNK_REJECTIONS`] rejections.
+    pub failed: u64,
 }
 
 /// What became of one result a worker sent.
@@ -74,10 +121,18 @@ pub struct Counters {
 pub enum ResultOutcome {
     /// Accepted and delivered.
     Accepted,
-    /// Not held by this worker (a duplicate, or already re-sent elsewhere): ignored.
+    /// For a chunk abandoned while this worker held it (its experiment was cancelled):
+    /// expected, ignored.
     Dropped,
-    /// Malformed: the chunk is queued again.
+    /// For a chunk this worker does not hold (a duplicate, one re-sent elsewhere after it
+    /// was given up on, or an id never sent to it): ignored, and worth a warning.
+    NotHeld,
+    /// Malformed: the chunk is queued again (or, after [`MAX_CHUNK_REJECTIONS`], failed).
     Rejected(String),
+    /// No evaluations for a non-empty chunk: the worker says it cannot run it (see
+    /// `evaluation.proto`). Counted against the chunk like a rejection, not against the
+    /// worker, which may run other experiments' batches.
+    Refused(String),
 }
 
 /// Shared by the worker streams and the remote evaluators.
@@ -111,9 +166,14 @@ impl Dispatcher {
             .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    /// Total rollout threads of the connected workers.
+    /// Total rollout threads of the connected workers (each counted as at least 1 and at
+    /// most [`MAX_WORKER_THREADS`]; the sum saturates).
     pub fn worker_threads(&self) -> u32 {
-        self.lock().workers.values().map(|w| w.threads.max(1)).sum()
+        self.lock()
+            .workers
+            .values()
+            .map(|w| w.threads.clamp(1, MAX_WORKER_THREADS))
+            .fold(0u32, u32::saturating_add)
     }
 
     /// Number of connected workers.
@@ -135,7 +195,7 @@ impl Dispatcher {
         task_seed: u64,
         policies: &[Vec<f32>],
         chunk_size: usize,
-    ) -> (Vec<u64>, mpsc::Receiver<ChunkReply>) {
+    ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
         let (reply, replies) = mpsc::channel();
         let param_count = env.param_count();
         let mut state = self.lock();
@@ -150,7 +210,7 @@ impl Dispatcher {
             let message = v1::EvaluationBatch {
                 batch_id,
                 experiment_id: experiment_id.to_owned(),
-                env: poms_worker::wire::env_to_wire(env.kind) as i32,
+                env: poms_proto::wire::env_to_wire(env.kind) as i32,
                 task_seed,
                 param_count: param_count as u32,
                 count: chunk.len() as u32,
@@ -164,6 +224,7 @@ impl Dispatcher {
                     offset: index * chunk_size.max(1),
                     reply: reply.clone(),
                     holder: None,
+                    rejected_by: Vec::new(),
                 },
             );
             state.queue.push_back(batch_id);
@@ -182,6 +243,7 @@ impl Dispatcher {
                 && let Some(worker) = state.workers.get_mut(&holder)
             {
                 worker.holding.remove(id);
+                worker.released.insert(*id);
             }
         }
         state.queue.retain(|id| !batch_ids.contains(id));
@@ -204,19 +266,31 @@ impl Dispatcher {
                 threads,
                 credits: 0,
                 holding: HashSet::new(),
+                released: HashSet::new(),
                 outbox,
             },
         );
         id
     }
 
-    /// The worker grants `batches` more credit.
-    pub fn grant(&self, worker: WorkerId, batches: u32) {
+    /// The worker grants `batches` more credit; what it may hold in all (credit plus
+    /// batches in hand) is capped at [`poms_proto::MAX_WORKER_CREDIT`]. Returns the credit
+    /// it now has (less than it asked for when the cap cut the grant).
+    pub fn grant(&self, worker: WorkerId, batches: u32) -> Grant {
         let mut state = self.lock();
+        let mut grant = Grant::default();
         if let Some(w) = state.workers.get_mut(&worker) {
-            w.credits = w.credits.saturating_add(batches);
+            let room = poms_proto::MAX_WORKER_CREDIT
+                .saturating_sub(u32::try_from(w.holding.len()).unwrap_or(u32::MAX));
+            let asked = w.credits.saturating_add(batches);
+            w.credits = asked.min(room);
+            grant = Grant {
+                credits: w.credits,
+                capped: asked > room,
+            };
         }
         pump(&mut state);
+        grant
     }
 
     /// A worker's stream ended or went silent: everything it held goes back to the front
@@ -251,19 +325,28 @@ impl Dispatcher {
             .is_some_and(|c| c.holder == Some(worker));
         if !held {
             state.counters.dropped += 1;
-            return ResultOutcome::Dropped;
+            let released = state
+                .workers
+                .get_mut(&worker)
+                .is_some_and(|w| w.released.remove(&result.batch_id));
+            return if released {
+                ResultOutcome::Dropped
+            } else {
+                ResultOutcome::NotHeld
+            };
         }
         let Some(chunk) = state.chunks.get(&result.batch_id) else {
-            return ResultOutcome::Dropped;
+            return ResultOutcome::NotHeld;
         };
+        let refused = result.evaluations.is_empty() && chunk.message.count > 0;
         match parse_result(chunk, result) {
             Ok(evaluations) => {
                 if let Some(chunk) = state.chunks.remove(&result.batch_id) {
                     // The evaluator may have given up (cancelled); nothing to deliver then.
-                    let _ = chunk.reply.send(ChunkReply {
+                    let _ = chunk.reply.send(Ok(ChunkReply {
                         offset: chunk.offset,
                         evaluations,
-                    });
+                    }));
                 }
                 if let Some(w) = state.workers.get_mut(&worker) {
                     w.holding.remove(&result.batch_id);
@@ -272,19 +355,53 @@ impl Dispatcher {
                 ResultOutcome::Accepted
             }
             Err(problem) => {
-                if let Some(chunk) = state.chunks.get_mut(&result.batch_id) {
-                    chunk.holder = None;
-                }
+                let problem = if refused {
+                    format!("the worker cannot run it ({problem}; its log says why)")
+                } else {
+                    problem
+                };
                 if let Some(w) = state.workers.get_mut(&worker) {
                     w.holding.remove(&result.batch_id);
                 }
-                state.queue.push_front(result.batch_id);
                 state.counters.rejected += 1;
+                let Some(chunk) = state.chunks.get_mut(&result.batch_id) else {
+                    return ResultOutcome::Rejected(problem);
+                };
+                chunk.holder = None;
+                chunk.rejected_by.push(worker);
+                let attempts = u32::try_from(chunk.rejected_by.len()).unwrap_or(u32::MAX);
+                if attempts >= MAX_CHUNK_REJECTIONS {
+                    if let Some(chunk) = state.chunks.remove(&result.batch_id) {
+                        // The evaluator may have given up already; nobody to tell then.
+                        let _ = chunk.reply.send(Err(ChunkFailed {
+                            batch_id: result.batch_id,
+                            experiment_id: chunk.message.experiment_id.clone(),
+                            attempts,
+                            problem: problem.clone(),
+                        }));
+                    }
+                    state.counters.failed += 1;
+                } else {
+                    state.queue.push_front(result.batch_id);
+                }
                 pump(&mut state);
-                ResultOutcome::Rejected(problem)
+                if refused {
+                    ResultOutcome::Refused(problem)
+                } else {
+                    ResultOutcome::Rejected(problem)
+                }
             }
         }
     }
+}
+
+/// What a worker's credit grant came to.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Grant {
+    /// The credit it now has.
+    pub credits: u32,
+    /// Whether [`poms_proto::MAX_WORKER_CREDIT`] cut the grant.
+    pub capped: bool,
 }
 
 fn parse_result(chunk: &Chunk, result: &v1::EvaluationResult) -> Result<Vec<Evaluation>, String> {
@@ -300,24 +417,44 @@ fn parse_result(chunk: &Chunk, result: &v1::EvaluationResult) -> Result<Vec<Eval
         .iter()
         .enumerate()
         .map(|(i, e)| {
-            poms_worker::wire::evaluation_from_wire(&chunk.env, e)
+            poms_proto::wire::evaluation_from_wire(&chunk.env, e)
                 .map_err(|problem| format!("evaluation {i}: {problem}"))
         })
         .collect()
 }
 
-/// Hands queued chunks to workers with credit, the one with most spare credit first.
+/// Hands queued chunks to workers with credit, the one with most spare credit first. A
+/// chunk that a worker's results were rejected for goes to another worker first: to that
+/// one only once every connected worker has had it rejected.
 fn pump(state: &mut State) {
     while !state.queue.is_empty() {
-        let Some((&worker_id, _)) = state
+        let mut ready: Vec<(WorkerId, u32)> = state
             .workers
             .iter()
             .filter(|(_, w)| w.credits > 0)
-            .max_by_key(|(id, w)| (w.credits, std::cmp::Reverse(**id)))
-        else {
+            .map(|(id, w)| (*id, w.credits))
+            .collect();
+        if ready.is_empty() {
             return;
+        }
+        ready.sort_unstable_by_key(|&(id, credits)| (std::cmp::Reverse(credits), id));
+        let Some((worker_id, position)) = ready.iter().find_map(|&(worker_id, _)| {
+            state
+                .queue
+                .iter()
+                .position(|batch_id| match state.chunks.get(batch_id) {
+                    // Abandoned: taken off the queue below like any other.
+                    None => true,
+                    Some(chunk) => {
+                        !chunk.rejected_by.contains(&worker_id)
+                            || state.workers.keys().all(|w| chunk.rejected_by.contains(w))
+                    }
+                })
+                .map(|position| (worker_id, position))
+        }) else {
+            return; // what is queued waits for a worker that has not rejected it
         };
-        let Some(batch_id) = state.queue.pop_front() else {
+        let Some(batch_id) = state.queue.remove(position) else {
             return;
         };
         let Some(chunk) = state.chunks.get_mut(&batch_id) else {
@@ -332,7 +469,7 @@ fn pump(state: &mut State) {
         if worker.outbox.send(message).is_err() {
             // The stream is going away; its handler will remove the worker. Keep the chunk.
             worker.credits = 0;
-            state.queue.push_front(batch_id);
+            state.queue.insert(position, batch_id);
             continue;
         }
         worker.credits -= 1;
@@ -390,9 +527,9 @@ mod tests {
         );
         assert_eq!(
             dispatcher.complete(worker, &ok_result(&first)),
-            ResultOutcome::Dropped
+            ResultOutcome::NotHeld
         );
-        let reply = replies.try_recv().expect("delivered");
+        let reply = replies.try_recv().expect("delivered").expect("answered");
         assert_eq!((reply.offset, reply.evaluations.len()), (0, 2));
         assert!(
             replies.try_recv().is_err(),
@@ -421,13 +558,13 @@ mod tests {
                 dispatcher.complete(b, &ok_result(&batch)),
                 ResultOutcome::Accepted
             );
-            offsets.push(replies.try_recv().expect("reply").offset);
+            offsets.push(replies.try_recv().expect("reply").expect("answered").offset);
         }
         offsets.sort_unstable();
         assert_eq!(offsets, vec![0, 2]);
         // A late result from the departed worker is dropped.
         let late = held[0].as_ref().map(ok_result).expect("held");
-        assert_eq!(dispatcher.complete(a, &late), ResultOutcome::Dropped);
+        assert_eq!(dispatcher.complete(a, &late), ResultOutcome::NotHeld);
     }
 
     #[test]
@@ -452,7 +589,7 @@ mod tests {
         assert_eq!(again.batch_id, batch.batch_id);
         assert!(matches!(
             dispatcher.complete(worker, &short),
-            ResultOutcome::Rejected(_)
+            ResultOutcome::Refused(_)
         ));
         dispatcher.grant(worker, 1);
         let third = next_batch(&mut rx).expect("re-sent again");
@@ -460,7 +597,146 @@ mod tests {
             dispatcher.complete(worker, &ok_result(&third)),
             ResultOutcome::Accepted
         );
-        assert_eq!(replies.try_recv().expect("delivered").evaluations.len(), 1);
+        assert_eq!(
+            replies
+                .try_recv()
+                .expect("delivered")
+                .expect("answered")
+                .evaluations
+                .len(),
+            1
+        );
         assert_eq!(dispatcher.counters().rejected, 2);
+    }
+
+    fn malformed(batch: &v1::EvaluationBatch) -> v1::EvaluationResult {
+        let mut bad = ok_result(batch);
+        bad.evaluations[0].status = 42;
+        bad
+    }
+
+    #[test]
+    fn a_worker_holds_at_most_the_cap_whatever_credit_it_asks_for() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        let greedy = dispatcher.add_worker("greedy", u32::MAX, tx);
+        let (tx_b, _rx_b) = unbounded_channel();
+        dispatcher.add_worker("b", u32::MAX, tx_b);
+        assert_eq!(dispatcher.worker_threads(), 2 * MAX_WORKER_THREADS);
+        let grant = dispatcher.grant(greedy, u32::MAX);
+        assert_eq!(
+            grant,
+            Grant {
+                credits: poms_proto::MAX_WORKER_CREDIT,
+                capped: true
+            }
+        );
+        let policies = vec![vec![0.0; env.param_count()]; 40];
+        let _pending = dispatcher.submit("e", &env, 0, &policies, 1);
+        let mut held = Vec::new();
+        while let Some(batch) = next_batch(&mut rx) {
+            held.push(batch);
+        }
+        assert_eq!(held.len(), poms_proto::MAX_WORKER_CREDIT as usize);
+        // More credit while holding the cap buys nothing.
+        assert_eq!(dispatcher.grant(greedy, u32::MAX).credits, 0);
+        assert!(next_batch(&mut rx).is_none());
+        // Answering one makes room for one.
+        assert_eq!(
+            dispatcher.complete(greedy, &ok_result(&held[0])),
+            ResultOutcome::Accepted
+        );
+        assert_eq!(dispatcher.grant(greedy, u32::MAX).credits, 1);
+        assert!(next_batch(&mut rx).is_some());
+        assert!(next_batch(&mut rx).is_none());
+    }
+
+    #[test]
+    fn a_rejected_chunk_goes_to_another_worker_first() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx_bad, mut rx_bad) = unbounded_channel();
+        let bad = dispatcher.add_worker("bad", 1, tx_bad);
+        let (tx_good, mut rx_good) = unbounded_channel();
+        let good = dispatcher.add_worker("good", 1, tx_good);
+        dispatcher.grant(bad, 1);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let batch = next_batch(&mut rx_bad).expect("sent to the one with credit");
+        assert!(matches!(
+            dispatcher.complete(bad, &malformed(&batch)),
+            ResultOutcome::Rejected(_)
+        ));
+        dispatcher.grant(bad, 1);
+        assert!(
+            next_batch(&mut rx_bad).is_none(),
+            "not back to the worker that botched it while another is connected"
+        );
+        dispatcher.grant(good, 1);
+        let again = next_batch(&mut rx_good).expect("the other worker gets it");
+        assert_eq!(again.batch_id, batch.batch_id);
+        assert_eq!(
+            dispatcher.complete(good, &ok_result(&again)),
+            ResultOutcome::Accepted
+        );
+        assert!(replies.try_recv().expect("delivered").is_ok());
+    }
+
+    #[test]
+    fn a_chunk_rejected_too_often_fails_its_request() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        let worker = dispatcher.add_worker("w", 1, tx);
+        let (_, replies) = dispatcher.submit("e7", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        for attempt in 1..=MAX_CHUNK_REJECTIONS {
+            dispatcher.grant(worker, 1);
+            let batch = next_batch(&mut rx).expect("sent again: the only worker");
+            let empty = v1::EvaluationResult {
+                evaluations: Vec::new(),
+                ..ok_result(&batch)
+            };
+            assert!(matches!(
+                dispatcher.complete(worker, &empty),
+                ResultOutcome::Refused(_)
+            ));
+            if attempt < MAX_CHUNK_REJECTIONS {
+                assert!(replies.try_recv().is_err(), "still trying");
+            }
+        }
+        let failed = replies.try_recv().expect("told").expect_err("given up on");
+        assert_eq!(failed.attempts, MAX_CHUNK_REJECTIONS);
+        let message = failed.to_string();
+        assert!(
+            message.contains("e7") && message.contains("cannot run it"),
+            "{message}"
+        );
+        dispatcher.grant(worker, 1);
+        assert!(next_batch(&mut rx).is_none(), "not sent a sixth time");
+        assert_eq!(dispatcher.counters().failed, 1);
+    }
+
+    #[test]
+    fn late_results_of_a_cancelled_chunk_are_expected_others_are_not() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        let worker = dispatcher.add_worker("w", 1, tx);
+        dispatcher.grant(worker, 2);
+        let (ids, _replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let batch = next_batch(&mut rx).expect("sent");
+        dispatcher.abandon(&ids);
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&batch)),
+            ResultOutcome::Dropped
+        );
+        let stranger = v1::EvaluationResult {
+            batch_id: 1 << 60,
+            ..ok_result(&batch)
+        };
+        assert_eq!(
+            dispatcher.complete(worker, &stranger),
+            ResultOutcome::NotHeld
+        );
     }
 }

@@ -76,9 +76,91 @@ impl ServeConfig {
     }
 }
 
+/// Slack for everything of an `EvaluationBatch` message but its parameters (ids, seed,
+/// counts, field tags, the experiment id), bytes; the real overhead is under 200.
+const BATCH_OVERHEAD_BYTES: u64 = 4096;
+
+/// Settings of a [`ServeConfig`] that cannot work together.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The token would be refused by the workers and clients (and guessed by others).
+    #[error("--token / POMS_TOKEN: {0}")]
+    Token(#[from] poms_proto::auth::TokenError),
+    /// `max_chunk` is outside what a batch may hold.
+    #[error(
+        "--max-chunk {max_chunk} must be between 1 and {} (the most policies a worker accepts in one batch)",
+        poms_proto::MAX_BATCH_POLICIES
+    )]
+    Chunk {
+        /// The setting.
+        max_chunk: usize,
+    },
+    /// The largest chunk would not fit in a message.
+    #[error(
+        "--max-chunk {max_chunk} does not fit in --max-message-mib {message_mib}: a chunk of \
+         {max_chunk} {env} policies ({params} parameters each, 4 bytes a parameter) is \
+         {needed} bytes; lower --max-chunk to at most {fitting} or raise --max-message-mib to \
+         at least {needed_mib} (and the workers' --max-message-mib with it)"
+    )]
+    ChunkTooLarge {
+        /// The chunk setting.
+        max_chunk: usize,
+        /// The message limit, MiB (rounded down).
+        message_mib: usize,
+        /// The env with the most parameters.
+        env: poms_envs::EnvKind,
+        /// Its parameter count.
+        params: usize,
+        /// Bytes such a chunk's message needs.
+        needed: u64,
+        /// The message limit that would fit, MiB.
+        needed_mib: u64,
+        /// The largest chunk that fits.
+        fitting: u64,
+    },
+}
+
+impl ServeConfig {
+    /// Checks that the settings work together: a usable token, and a chunk of `max_chunk`
+    /// policies of the env with the most parameters fitting in `max_message_bytes` (else
+    /// every batch of that env would fail to send, and the experiment would never move).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if let Some(token) = &self.token {
+            poms_proto::auth::check_token(token)?;
+        }
+        let max_chunk = self.limits.max_chunk;
+        if max_chunk == 0 || max_chunk > poms_proto::MAX_BATCH_POLICIES as usize {
+            return Err(ConfigError::Chunk { max_chunk });
+        }
+        let (env, params) = poms_envs::EnvKind::ALL
+            .iter()
+            .map(|kind| (*kind, kind.spec().param_count()))
+            .max_by_key(|&(_, params)| params)
+            .unwrap_or((poms_envs::EnvKind::Striker2d, 0));
+        let per_policy = params as u64 * 4;
+        let needed = max_chunk as u64 * per_policy + BATCH_OVERHEAD_BYTES;
+        let limit = self.max_message_bytes as u64;
+        if needed > limit {
+            return Err(ConfigError::ChunkTooLarge {
+                max_chunk,
+                message_mib: self.max_message_bytes >> 20,
+                env,
+                params,
+                needed,
+                needed_mib: needed.div_ceil(1 << 20),
+                fitting: limit.saturating_sub(BATCH_OVERHEAD_BYTES) / per_policy.max(1),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Why the server stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
+    /// The configuration cannot work (see [`ServeConfig::validate`]).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// Transport failure (TLS set-up, the listener).
     #[error("gRPC server: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -104,6 +186,7 @@ pub async fn serve_with_dispatcher(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServeError> {
+    config.validate()?;
     let registry = Arc::new(Registry::new(
         Arc::clone(&dispatcher),
         config.results_root.clone(),
@@ -181,4 +264,46 @@ pub async fn serve_with_dispatcher(
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_chunk_that_cannot_fit_a_message_is_refused_naming_both_flags() {
+        let mut config = ServeConfig::new(PathBuf::from("unused"));
+        assert!(config.validate().is_ok(), "the defaults work together");
+        config.max_message_bytes = 1 << 20;
+        config.limits.max_chunk = 100_000;
+        let message = config.validate().expect_err("too large").to_string();
+        assert!(
+            message.contains("--max-chunk 100000") && message.contains("--max-message-mib 1"),
+            "{message}"
+        );
+        let fitting: usize = message
+            .split("lower --max-chunk to at most ")
+            .nth(1)
+            .and_then(|rest| rest.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .expect("a suggestion");
+        config.limits.max_chunk = fitting;
+        assert!(config.validate().is_ok(), "the suggested chunk fits");
+        config.limits.max_chunk = fitting + 1;
+        assert!(config.validate().is_err());
+        config.limits.max_chunk = 0;
+        assert!(matches!(config.validate(), Err(ConfigError::Chunk { .. })));
+    }
+
+    #[test]
+    fn the_example_token_and_short_tokens_are_refused() {
+        let mut config = ServeConfig::new(PathBuf::from("unused"));
+        for bad in [poms_proto::auth::EXAMPLE_TOKEN, "s3cret"] {
+            config.token = Some(bad.to_owned());
+            let message = config.validate().expect_err("refused").to_string();
+            assert!(message.contains("openssl rand -hex 16"), "{message}");
+        }
+        config.token = Some("0123456789abcdef0123456789abcdef".to_owned());
+        assert!(config.validate().is_ok());
+    }
 }

@@ -38,7 +38,9 @@ impl RemotePool {
     /// does not hold up an iteration; results do not depend on it.
     fn chunk_size(&self, batch: usize) -> usize {
         let threads = self.dispatcher.worker_threads().max(4) as usize;
-        batch.div_ceil(2 * threads).clamp(1, self.max_chunk)
+        batch
+            .div_ceil(threads.saturating_mul(2))
+            .clamp(1, self.max_chunk)
     }
 }
 
@@ -57,7 +59,12 @@ impl Evaluator for RemotePool {
         let mut waiting = ids.len();
         while waiting > 0 {
             match replies.recv_timeout(Duration::from_millis(100)) {
-                Ok(reply) => {
+                Ok(Err(failed)) => {
+                    // No worker can run one chunk: the others are not worth waiting for.
+                    self.dispatcher.abandon(&ids);
+                    return Err(EvaluatorError::Rejected(failed.to_string()));
+                }
+                Ok(Ok(reply)) => {
                     for (i, evaluation) in reply.evaluations.into_iter().enumerate() {
                         if let Some(slot) = slots.get_mut(reply.offset + i) {
                             *slot = Some(evaluation);

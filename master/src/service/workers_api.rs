@@ -14,6 +14,13 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::dispatcher::{Dispatcher, ResultOutcome};
 
+/// Bad results in a row (malformed, or for a batch the worker does not hold) after which a
+/// worker is disconnected. An honest worker sends neither: its results come from the same
+/// code as everyone's, and it answers only what it was sent. Three leaves room for a
+/// one-off glitch while a worker sending garbage stops costing work after three batches;
+/// it may reconnect, and its batches went to others in the meantime.
+pub const MAX_BAD_RESULTS_IN_A_ROW: u32 = 3;
+
 /// Timing of the worker streams.
 #[derive(Debug, Clone, Copy)]
 pub struct Heartbeats {
@@ -47,6 +54,24 @@ impl WorkersApi {
     }
 }
 
+/// Longest worker name kept for the logs, characters.
+const MAX_NAME_CHARS: usize = 64;
+
+/// `name` cut to [`MAX_NAME_CHARS`] with control characters replaced, so a worker cannot
+/// forge or flood log lines through its name.
+fn printable_name(name: &str) -> String {
+    let name: String = name
+        .chars()
+        .take(MAX_NAME_CHARS)
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect();
+    if name.is_empty() {
+        "(unnamed)".to_owned()
+    } else {
+        name
+    }
+}
+
 type MasterStream = Pin<Box<dyn Stream<Item = Result<v1::MasterMessage, Status>> + Send>>;
 
 fn master_kind(kind: master_message::Kind) -> v1::MasterMessage {
@@ -75,12 +100,15 @@ impl v1::workers_server::Workers for WorkersApi {
             }
         };
         let ours = env!("CARGO_PKG_VERSION");
-        if !poms_worker::wire::compatible_versions(&hello.version, ours) {
+        if !poms_proto::wire::compatible_versions(&hello.version, ours) {
             return Err(Status::failed_precondition(format!(
                 "worker version {} cannot serve master version {ours}",
                 hello.version
             )));
         }
+        // The name goes into every log line about this worker: keep it short and printable.
+        let mut hello = hello;
+        hello.worker_id = printable_name(&hello.worker_id);
         let (outbox, outbox_rx) = mpsc::unbounded_channel();
         let _ = outbox.send(master_kind(master_message::Kind::Welcome(v1::Welcome {
             heartbeat_interval_ms: self.heartbeats.interval.as_millis() as u32,
@@ -96,6 +124,9 @@ impl v1::workers_server::Workers for WorkersApi {
         tokio::spawn(async move {
             let mut ticks = interval(heartbeats.interval);
             let mut last_heard = Instant::now();
+            let mut bad_in_a_row = 0u32;
+            let mut warned_cap = false;
+            let name = &hello.worker_id;
             let why = loop {
                 tokio::select! {
                     message = inbound.message() => match message {
@@ -103,16 +134,42 @@ impl v1::workers_server::Workers for WorkersApi {
                             last_heard = Instant::now();
                             match message.kind {
                                 Some(worker_message::Kind::Credit(credit)) => {
-                                    dispatcher.grant(worker, credit.batches);
+                                    let grant = dispatcher.grant(worker, credit.batches);
+                                    if grant.capped && !warned_cap {
+                                        warned_cap = true;
+                                        tracing::warn!(worker = %name, asked = credit.batches, cap = poms_proto::MAX_WORKER_CREDIT, "credit capped: a worker holds at most {} batches", poms_proto::MAX_WORKER_CREDIT);
+                                    }
                                 }
                                 Some(worker_message::Kind::Result(result)) => {
-                                    if let ResultOutcome::Rejected(problem) = dispatcher.complete(worker, &result) {
-                                        tracing::warn!(worker = %hello.worker_id, batch = result.batch_id, %problem, "malformed result rejected; batch re-queued");
+                                    let batch = result.batch_id;
+                                    let bad = match dispatcher.complete(worker, &result) {
+                                        ResultOutcome::Accepted | ResultOutcome::Dropped => None,
+                                        ResultOutcome::Refused(problem) => {
+                                            tracing::warn!(worker = %name, batch, %problem, "batch refused; re-queued for another worker");
+                                            None
+                                        }
+                                        ResultOutcome::NotHeld => {
+                                            tracing::warn!(worker = %name, batch, "result for a batch this worker does not hold; dropped");
+                                            Some(format!("a result for batch {batch}, which it does not hold"))
+                                        }
+                                        ResultOutcome::Rejected(problem) => {
+                                            tracing::warn!(worker = %name, batch, %problem, "malformed result rejected; batch re-queued");
+                                            Some(format!("a malformed result for batch {batch} ({problem})"))
+                                        }
+                                    };
+                                    match bad {
+                                        None => bad_in_a_row = 0,
+                                        Some(last) => {
+                                            bad_in_a_row += 1;
+                                            if bad_in_a_row >= MAX_BAD_RESULTS_IN_A_ROW {
+                                                break format!("disconnected: {bad_in_a_row} bad results in a row, the last {last}");
+                                            }
+                                        }
                                     }
                                 }
                                 Some(worker_message::Kind::Heartbeat(_)) | None => {}
                                 Some(worker_message::Kind::Hello(_)) => {
-                                    break "a second hello".to_owned();
+                                    break "disconnected: a second hello".to_owned();
                                 }
                             }
                         }
@@ -131,11 +188,28 @@ impl v1::workers_server::Workers for WorkersApi {
                 }
             };
             let requeued = dispatcher.remove_worker(worker);
-            tracing::info!(worker = %hello.worker_id, requeued, "worker left: {why}");
+            if why.starts_with("disconnected") {
+                tracing::warn!(worker = %hello.worker_id, requeued, "worker {why}");
+            } else {
+                tracing::info!(worker = %hello.worker_id, requeued, "worker left: {why}");
+            }
             // Dropping `outbox` (and the dispatcher's copy, gone with the worker) ends
             // the response stream.
         });
         let stream = UnboundedReceiverStream::new(outbox_rx).map(Ok::<_, Status>);
         Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn worker_names_are_short_and_printable() {
+        assert_eq!(printable_name("w0"), "w0");
+        assert_eq!(printable_name("a\nforged line"), "a?forged line");
+        assert_eq!(printable_name(""), "(unnamed)");
+        assert_eq!(printable_name(&"x".repeat(10_000)).len(), MAX_NAME_CHARS);
     }
 }
