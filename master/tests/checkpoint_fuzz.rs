@@ -4,6 +4,8 @@
 //! are read back by `Interrupted::load` (what `run --resume` and a restarted `serve` do)
 //! and end in an experiment or an error. Fixed case counts keep it to seconds.
 
+mod common;
+use common::{apply, byte_mutation};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
@@ -19,13 +21,7 @@ use proptest::prelude::*;
 use prost::Message;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "poms-checkpoint-fuzz-{}-{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+    common::scratch("checkpoint-fuzz", name)
 }
 
 /// Stops a run right after its first checkpoint, as a kill would.
@@ -103,54 +99,6 @@ fn load_as_checkpoint(which: usize, bytes: &[u8], tag: &str) {
     std::fs::write(dir.join(CHECKPOINT_FILE), bytes).expect("write");
     // Ok or Err are both fine; a panic fails the property.
     let _ = Interrupted::load(&dir);
-}
-
-#[derive(Debug, Clone)]
-enum ByteMutation {
-    Flip { at: usize, bits: u8 },
-    Set { at: usize, value: u8 },
-    Truncate { at: usize },
-    Insert { at: usize, bytes: Vec<u8> },
-    Remove { at: usize, len: usize },
-}
-
-fn byte_mutation() -> impl Strategy<Value = ByteMutation> {
-    prop_oneof![
-        3 => (any::<usize>(), 1..=255u8).prop_map(|(at, bits)| ByteMutation::Flip { at, bits }),
-        2 => (any::<usize>(), any::<u8>()).prop_map(|(at, value)| ByteMutation::Set { at, value }),
-        1 => any::<usize>().prop_map(|at| ByteMutation::Truncate { at }),
-        1 => (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16))
-            .prop_map(|(at, bytes)| ByteMutation::Insert { at, bytes }),
-        1 => (any::<usize>(), 1..64usize).prop_map(|(at, len)| ByteMutation::Remove { at, len }),
-    ]
-}
-
-fn apply(bytes: &mut Vec<u8>, mutation: &ByteMutation) {
-    let n = bytes.len().max(1);
-    match mutation {
-        ByteMutation::Flip { at, bits } => {
-            if let Some(b) = bytes.get_mut(at % n) {
-                *b ^= bits;
-            }
-        }
-        ByteMutation::Set { at, value } => {
-            if let Some(b) = bytes.get_mut(at % n) {
-                *b = *value;
-            }
-        }
-        ByteMutation::Truncate { at } => bytes.truncate(at % n),
-        ByteMutation::Insert { at, bytes: more } => {
-            let at = at % (bytes.len() + 1);
-            bytes.splice(at..at, more.iter().copied());
-        }
-        ByteMutation::Remove { at, len } => {
-            let at = at % n;
-            let end = (at + len).min(bytes.len());
-            if at < end {
-                bytes.drain(at..end);
-            }
-        }
-    }
 }
 
 /// A hostile value for one field of a decoded checkpoint.

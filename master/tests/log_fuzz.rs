@@ -4,6 +4,8 @@
 //! `read_log` and `read_spec_record` (what `replay` and `report` use), end in contents
 //! (with the damage named) or an error. Fixed case counts keep it to seconds.
 
+mod common;
+use common::{apply, byte_mutation};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
@@ -15,10 +17,7 @@ use poms_master::results::{self, Fanout};
 use proptest::prelude::*;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("poms-log-fuzz-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+    common::scratch("log-fuzz", name)
 }
 
 /// The same messages in an MCAP file without compression or CRCs.
@@ -75,71 +74,6 @@ fn logs() -> &'static [Vec<u8>; 2] {
         let _ = std::fs::remove_dir_all(&dir);
         [written, plain]
     })
-}
-
-#[derive(Debug, Clone)]
-enum ByteMutation {
-    Flip {
-        at: usize,
-        bits: u8,
-    },
-    Truncate {
-        at: usize,
-    },
-    Insert {
-        at: usize,
-        bytes: Vec<u8>,
-    },
-    Remove {
-        at: usize,
-        len: usize,
-    },
-    /// A little-endian u64 (a record or field length, most likely) set to a huge value.
-    Length {
-        at: usize,
-        value: u64,
-    },
-}
-
-fn byte_mutation() -> impl Strategy<Value = ByteMutation> {
-    prop_oneof![
-        4 => (any::<usize>(), 1..=255u8).prop_map(|(at, bits)| ByteMutation::Flip { at, bits }),
-        1 => any::<usize>().prop_map(|at| ByteMutation::Truncate { at }),
-        1 => (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16))
-            .prop_map(|(at, bytes)| ByteMutation::Insert { at, bytes }),
-        1 => (any::<usize>(), 1..64usize).prop_map(|(at, len)| ByteMutation::Remove { at, len }),
-        1 => (any::<usize>(), prop_oneof![Just(u64::MAX), Just(u64::from(u32::MAX)), any::<u64>()])
-            .prop_map(|(at, value)| ByteMutation::Length { at, value }),
-    ]
-}
-
-fn apply(bytes: &mut Vec<u8>, mutation: &ByteMutation) {
-    let n = bytes.len().max(1);
-    match mutation {
-        ByteMutation::Flip { at, bits } => {
-            if let Some(b) = bytes.get_mut(at % n) {
-                *b ^= bits;
-            }
-        }
-        ByteMutation::Truncate { at } => bytes.truncate(at % n),
-        ByteMutation::Insert { at, bytes: more } => {
-            let at = at % (bytes.len() + 1);
-            bytes.splice(at..at, more.iter().copied());
-        }
-        ByteMutation::Remove { at, len } => {
-            let at = at % n;
-            let end = (at + len).min(bytes.len());
-            if at < end {
-                bytes.drain(at..end);
-            }
-        }
-        ByteMutation::Length { at, value } => {
-            let at = at % n;
-            let end = (at + 8).min(bytes.len());
-            let le = value.to_le_bytes();
-            bytes[at..end].copy_from_slice(&le[..end - at]);
-        }
-    }
 }
 
 fn read_every_way(bytes: &[u8], file: &std::path::Path) {

@@ -388,3 +388,16 @@ pub fn watch(url: &str, id: &str, extra: &[&str]) -> (bool, String) {
     let last = stdout.lines().last().unwrap_or_default().to_owned();
     (output.status.success(), last)
 }
+
+/// A small mape-iso experiment on 2D-Striker (500 evaluations) as a spec file's text, for
+/// tests that submit or plant one.
+pub const SMALL_SPEC: &str = r#"env = "striker2d"
+algo = "mape-iso"
+seed = 1
+task_seed = 1
+evals = 500
+initial_population = 100
+iterations_per_loop = 2
+batch_size = 50
+sigma = 0.1
+"#;

@@ -6,16 +6,7 @@
 
 use poms_tests::{Server, master, master_output, submit, temp_dir, watch};
 
-const GOOD: &str = r#"env = "striker2d"
-algo = "mape-iso"
-seed = 1
-task_seed = 1
-evals = 500
-initial_population = 100
-iterations_per_loop = 2
-batch_size = 50
-sigma = 0.1
-"#;
+const GOOD: &str = poms_tests::SMALL_SPEC;
 
 const INVALID: &str = "invalid argument";
 const EXHAUSTED: &str = "resource has been exhausted";

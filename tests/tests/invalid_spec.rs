@@ -3,16 +3,7 @@
 
 use poms_tests::{Server, master, master_output, temp_dir};
 
-const GOOD: &str = r#"env = "striker2d"
-algo = "mape-iso"
-seed = 1
-task_seed = 1
-evals = 500
-initial_population = 100
-iterations_per_loop = 2
-batch_size = 50
-sigma = 0.1
-"#;
+const GOOD: &str = poms_tests::SMALL_SPEC;
 
 #[test]
 fn bad_specs_are_refused_naming_the_field() {

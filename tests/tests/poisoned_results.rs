@@ -5,16 +5,7 @@
 
 use poms_tests::{Server, master, temp_dir};
 
-const SPEC: &str = r#"env = "striker2d"
-algo = "mape-iso"
-seed = 1
-task_seed = 1
-evals = 500
-initial_population = 100
-iterations_per_loop = 2
-batch_size = 50
-sigma = 0.1
-"#;
+const SPEC: &str = poms_tests::SMALL_SPEC;
 
 #[test]
 fn poisoned_folders_do_not_stop_the_master_and_are_not_resumed() {
