@@ -150,7 +150,8 @@ pub fn paper_manifold(env: EnvKind) -> (usize, usize, f64) {
 }
 
 /// How a refit trains the autoencoder: the paper's schedule, the authors' code's, or a short
-/// one (see README "Manifold training" for what each does and where the values come from).
+/// one (docs/algorithms.md, "Manifold training": what each does and where the values come
+/// from).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TrainSchedule {

@@ -512,9 +512,9 @@ pub(crate) mod tests {
     }
 
     /// Golden bits of one refit (a partial last minibatch included). Training is part of
-    /// every manifold result in the README: a change to its arithmetic (reduction order,
-    /// optimiser formula, threading) shows here first. If such a change is intended, re-run
-    /// the README's results before updating these numbers.
+    /// every manifold result in docs/results.md: a change to its arithmetic (reduction
+    /// order, optimiser formula, threading) shows here first. If such a change is intended,
+    /// re-run those results before updating these numbers.
     #[test]
     fn a_refit_s_bits_are_pinned() {
         let data = manifold_data(300, 7);
