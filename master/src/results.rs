@@ -146,7 +146,12 @@ pub fn run_files(dir: &Path) -> Vec<PathBuf> {
 
 /// Removes every file of [`run_files`] that exists in `dir`.
 pub fn remove_run_files(dir: &Path) -> Result<(), ResultsError> {
-    for path in run_files(dir) {
+    remove_present(run_files(dir))
+}
+
+/// Removes each of `paths` that exists.
+fn remove_present(paths: impl IntoIterator<Item = PathBuf>) -> Result<(), ResultsError> {
+    for path in paths {
         match std::fs::remove_file(&path) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
@@ -175,14 +180,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<(), ResultsError> {
 /// Drops the markers of an earlier failure or cancellation once a run of the folder goes
 /// on (an explicit `run --resume`): they describe a run that is no longer the last word.
 fn clear_markers(dir: &Path) -> Result<(), ResultsError> {
-    for path in [dir.join(CANCELLED_MARKER), dir.join(FAILED_MARKER)] {
-        match std::fs::remove_file(&path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(source) => return Err(ResultsError::Io { path, source }),
-        }
-    }
-    Ok(())
+    remove_present([dir.join(CANCELLED_MARKER), dir.join(FAILED_MARKER)])
 }
 
 /// The spec in `dir/spec.toml`, parsed and validated (a folder's spec may have been

@@ -322,15 +322,7 @@ pub enum Completeness {
 /// row of `coverage.csv` reaches the budget, and the archive export reads back (params
 /// included) with as many elites as the last row's `filled`.
 pub fn completeness(dir: &Path, env: EnvKind, budget: u64) -> Completeness {
-    let any = [
-        "spec.toml",
-        "coverage.csv",
-        "archive.csv",
-        "archive_params.f32",
-    ]
-    .iter()
-    .any(|f| dir.join(f).exists());
-    if !any {
+    if !crate::results::run_files(dir).iter().any(|f| f.exists()) {
         return Completeness::Missing;
     }
     let rows = match read_coverage(dir) {
