@@ -10,11 +10,14 @@
 //!   (master). [`EnvSpec::grid`] publishes the axes so both sides agree.
 //! - Bad numbers never panic: non-finite parameters give [`Status::InvalidInput`], a
 //!   non-finite action or physics state gives [`Status::Diverged`].
+//! - [`golden`]: one fixed rollout per env that every build must reproduce to the bit;
+//!   workers report theirs when they join and the master refuses one that differs.
 //! - Every task is a real rapier simulation stepped through the same episode loop
 //!   ([`rollout`]), so the master and the worker cannot disagree on rules.
 
 pub mod bipedal;
 mod executor;
+pub mod golden;
 pub mod panda;
 pub mod policy;
 mod rollout;

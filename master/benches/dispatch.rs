@@ -36,6 +36,12 @@ async fn noop_worker(url: String, name: String) {
             worker_id: name,
             threads: 1,
             version: env!("CARGO_PKG_VERSION").to_owned(),
+            // The master checks these at join; a no-op worker reports the true ones.
+            golden: poms_envs::golden::golden_rollouts()
+                .iter()
+                .map(poms_proto::wire::golden_to_wire)
+                .collect(),
+            build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
         })))
         .await;
     let _ = tx
@@ -115,6 +121,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "bench".into(),
         Arc::new(AtomicBool::new(false)),
         256,
+        Arc::new(std::sync::atomic::AtomicU64::new(0)),
     );
     pool.evaluate(&env, 0, &batch)?; // warm-up
     let started = Instant::now();

@@ -23,6 +23,20 @@ pub enum EvaluatorError {
     /// Part of the batch could not be evaluated: every attempt's results were rejected.
     #[error("evaluation failed: {0}")]
     Rejected(String),
+    /// Answers the run already used came from a worker since found returning wrong
+    /// results: the run must go back to a checkpoint taken at or before `mark` evaluations.
+    #[error(
+        "worker {worker} was found returning wrong results ({reason}); the run goes back to \
+         its checkpoint at or before {mark} evaluations"
+    )]
+    RollBack {
+        /// Evaluations at the latest checkpoint before the worker's first unchecked answer.
+        mark: u64,
+        /// The worker.
+        worker: String,
+        /// What it got wrong.
+        reason: String,
+    },
 }
 
 /// Something that turns parameter vectors into evaluations.

@@ -3,6 +3,7 @@
 //! They live in the wire crate (which depends on `poms-envs`, the domain) so that the
 //! master and the worker share one definition without the master depending on the worker.
 
+use poms_envs::golden::GoldenRollout;
 use poms_envs::{EnvKind, EnvSpec, Evaluation, Status};
 
 use crate::v1;
@@ -30,13 +31,8 @@ pub fn env_from_wire(value: i32) -> Option<EnvKind> {
 
 /// The wire form of an evaluation.
 pub fn evaluation_to_wire(evaluation: &Evaluation) -> v1::Evaluation {
-    let status = match evaluation.status {
-        Status::Ok => v1::EvaluationStatus::Ok,
-        Status::Diverged => v1::EvaluationStatus::Diverged,
-        Status::InvalidInput => v1::EvaluationStatus::InvalidInput,
-    };
     v1::Evaluation {
-        status: status as i32,
+        status: status_to_wire(evaluation.status) as i32,
         steps: evaluation.steps,
         descriptor: evaluation.descriptor.clone(),
     }
@@ -206,6 +202,55 @@ pub fn check_batch(batch: &v1::EvaluationBatch) -> Result<EnvSpec, MalformedBatc
         });
     }
     Ok(env)
+}
+
+/// The wire form of a golden rollout.
+pub fn golden_to_wire(golden: &GoldenRollout) -> v1::GoldenRollout {
+    v1::GoldenRollout {
+        env: env_to_wire(golden.env) as i32,
+        status: status_to_wire(golden.status) as i32,
+        steps: golden.steps,
+        descriptor_bits: golden.descriptor_bits.clone(),
+    }
+}
+
+/// The golden rollouts of a `Hello`, or what is wrong with one of them (an env or a status
+/// this build does not know). At most one per env: a repeated env is refused too.
+pub fn goldens_from_wire(wire: &[v1::GoldenRollout]) -> Result<Vec<GoldenRollout>, String> {
+    let mut goldens: Vec<GoldenRollout> = Vec::with_capacity(wire.len().min(EnvKind::ALL.len()));
+    for (i, g) in wire.iter().enumerate() {
+        let env =
+            env_from_wire(g.env).ok_or_else(|| format!("golden[{i}]: unknown env {}", g.env))?;
+        if goldens.iter().any(|known| known.env == env) {
+            return Err(format!("golden[{i}]: a second rollout for {}", env.name()));
+        }
+        let status = status_from_wire(g.status)
+            .ok_or_else(|| format!("golden[{i}]: unknown status {}", g.status))?;
+        goldens.push(GoldenRollout {
+            env,
+            status,
+            steps: g.steps,
+            descriptor_bits: g.descriptor_bits.clone(),
+        });
+    }
+    Ok(goldens)
+}
+
+fn status_to_wire(status: Status) -> v1::EvaluationStatus {
+    match status {
+        Status::Ok => v1::EvaluationStatus::Ok,
+        Status::Diverged => v1::EvaluationStatus::Diverged,
+        Status::InvalidInput => v1::EvaluationStatus::InvalidInput,
+    }
+}
+
+fn status_from_wire(value: i32) -> Option<Status> {
+    match v1::EvaluationStatus::try_from(value).ok()? {
+        v1::EvaluationStatus::Ok => Some(Status::Ok),
+        v1::EvaluationStatus::Diverged => Some(Status::Diverged),
+        v1::EvaluationStatus::InvalidInput => Some(Status::InvalidInput),
+        _ => None,
+    }
 }
 
 /// `major.minor` of a version string; peers must agree on it.

@@ -73,8 +73,13 @@ pub fn run_with_env(name: &str, args: &[&str], env: &[(String, String)]) -> Outp
 }
 
 /// The workspace's root folder (where `Cargo.toml`, `docker-compose.yml` and `deploy/` are).
+/// Read from the `CARGO_MANIFEST_DIR` that `cargo test` sets when it runs a test, not the
+/// one compiled into this library: a shared target directory may hold this library built
+/// from a clone at another path, and cargo does not rebuild it for a move.
 pub fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    let manifest_dir = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    manifest_dir
         .parent()
         .expect("tests/ lives in the workspace root")
         .to_owned()

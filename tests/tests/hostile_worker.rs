@@ -31,6 +31,12 @@ fn hello(name: &str, threads: u32, version: &str) -> v1::WorkerMessage {
         worker_id: name.to_owned(),
         threads,
         version: version.to_owned(),
+        // Honest golden rollouts: this worker passes the join checks, then misbehaves.
+        golden: poms_envs::golden::golden_rollouts()
+            .iter()
+            .map(poms_proto::wire::golden_to_wire)
+            .collect(),
+        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
     }))
 }
 

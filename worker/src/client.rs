@@ -42,6 +42,8 @@ pub struct WorkerConfig {
     pub max_backoff: Duration,
     /// Largest message accepted from the master, bytes.
     pub max_message_bytes: usize,
+    /// This build's golden rollouts (see `poms_envs::golden`), sent in `Hello`.
+    pub golden: Vec<poms_envs::golden::GoldenRollout>,
 }
 
 /// Why a worker stopped for good (transient failures are retried, not returned).
@@ -159,6 +161,12 @@ async fn session(
         worker_id: config.worker_id.clone(),
         threads: u32::try_from(config.threads).unwrap_or(u32::MAX),
         version: env!("CARGO_PKG_VERSION").to_owned(),
+        golden: config
+            .golden
+            .iter()
+            .map(poms_proto::wire::golden_to_wire)
+            .collect(),
+        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
     };
     // The channel was just made with room for 64 messages: these two cannot fail.
     let _ = outbox.try_send(send_kind(worker_message::Kind::Hello(hello)));

@@ -36,6 +36,10 @@ struct Args {
     /// Largest message accepted from the master, MiB.
     #[arg(long, default_value_t = 64)]
     max_message_mib: usize,
+    /// Test only: flip the lowest bit of this env's first golden descriptor value, to
+    /// check that a master refuses a worker whose results differ from its own.
+    #[arg(long, hide = true, value_name = "ENV")]
+    perturb_golden: Option<String>,
     /// Log line format (filter with RUST_LOG).
     #[arg(long, value_enum, env = "POMS_LOG_FORMAT", default_value_t = LogFormat::Text)]
     log_format: LogFormat,
@@ -84,6 +88,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         .map(|path| std::fs::read(path).with_context(|| format!("reading {}", path.display())))
         .transpose()?;
     let worker_id = args.id.clone().unwrap_or_else(default_worker_id);
+    let golden = golden_rollouts(args.perturb_golden.as_deref())?;
     let name = worker_id.clone();
     let config = WorkerConfig {
         master: args.master.clone(),
@@ -94,6 +99,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         tls_ca,
         max_backoff,
         max_message_bytes: args.max_message_mib.saturating_mul(1 << 20),
+        golden,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -113,6 +119,29 @@ fn run(args: Args) -> anyhow::Result<()> {
         stats.batches, stats.policies
     );
     Ok(())
+}
+
+/// The golden rollouts the master checks this build against when it joins (one short
+/// rollout per env, ~0.1 s in all), optionally perturbed for tests.
+fn golden_rollouts(perturb: Option<&str>) -> anyhow::Result<Vec<poms_envs::golden::GoldenRollout>> {
+    let mut golden = poms_envs::golden::golden_rollouts();
+    if let Some(name) = perturb {
+        let env: poms_envs::EnvKind = name.parse()?;
+        let rollout = golden
+            .iter_mut()
+            .find(|g| g.env == env)
+            .context("every env has a golden rollout")?;
+        let first = rollout
+            .descriptor_bits
+            .first_mut()
+            .with_context(|| format!("the {name} golden rollout has no descriptor to perturb"))?;
+        *first ^= 1;
+    }
+    tracing::info!(
+        build = poms_envs::golden::BUILD_FINGERPRINT,
+        "golden rollouts done"
+    );
+    Ok(golden)
 }
 
 fn default_worker_id() -> String {

@@ -144,8 +144,17 @@ fn print_progress(p: &v1::Progress) {
     } else {
         format!(" · error: {}", p.error)
     };
+    let checked = if p.verification_evaluations > 0 || p.rollbacks > 0 {
+        format!(
+            " · verified with {} extra evals, {} rollbacks",
+            p.verification_evaluations, p.rollbacks
+        )
+    } else {
+        String::new()
+    };
+    let notes: String = p.notes.iter().map(|n| format!(" · note: {n}")).collect();
     println!(
-        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share}{refit} · {}{error}",
+        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share}{refit}{checked} · {}{error}{notes}",
         p.experiment_id,
         state_name(p.state),
         p.env,

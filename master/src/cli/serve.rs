@@ -48,6 +48,13 @@ pub struct ServeArgs {
     /// (folders with a checkpoint.pb and no archive export).
     #[arg(long)]
     no_resume: bool,
+    /// Share of every worker's answers evaluated again (by another worker, or by this
+    /// master when no other is connected) before they are used: 0 trusts every
+    /// well-formed answer, 1 audits every one. A worker found wrong is disconnected and
+    /// refused, and its experiments go back to a checkpoint before its first unchecked
+    /// answer, so results stay those of the embedded run.
+    #[arg(long, default_value_t = poms_master::service::DEFAULT_VERIFY_SHARE)]
+    verify_share: f64,
     #[command(flatten)]
     memory: super::run::MemoryArgs,
 }
@@ -92,6 +99,7 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
     };
     config.max_message_bytes = args.max_message_mib << 20;
     config.resume = !args.no_resume;
+    config.verify_share = args.verify_share;
     config.limits = Limits {
         max_batch_size: args.max_batch_size,
         max_chunk: args.max_chunk,

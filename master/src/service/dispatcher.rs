@@ -15,14 +15,32 @@
 //! (so one broken worker cannot fail an experiment), and a chunk rejected
 //! [`MAX_CHUNK_REJECTIONS`] times fails its evaluator's request with the last problem
 //! instead of circulating forever.
+//!
+//! Workers are also checked: a share of every worker's answered chunks (its first
+//! [`ALWAYS_VERIFIED_FIRST`] always) is held back and evaluated again by another worker,
+//! or by the master itself when no other worker is connected (see [`verification`]).
+//! Descriptors, steps and statuses must agree to the bit; on a disagreement the master's
+//! own evaluation decides, the worker found wrong is disconnected and banned, and every
+//! experiment that took its unverified results is told to roll back ([`Dispatcher::take_rollback`]).
+//!
+//! [`verification`]: super::verification
 
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
-use std::sync::Mutex;
 use std::sync::mpsc;
+use std::sync::{Arc, Mutex, Weak};
 
 use poms_envs::{EnvSpec, Evaluation};
 use poms_proto::v1;
 use tokio::sync::mpsc::UnboundedSender;
+use tokio::sync::oneshot;
+
+use super::verification::{
+    Claim, LocalJob, Rollback, Selector, VerificationStats, first_difference,
+};
+
+/// Answered chunks of every worker that are always verified, whatever the share: a
+/// worker that lies from the start is caught on its first batches.
+pub const ALWAYS_VERIFIED_FIRST: u64 = 2;
 
 /// Times a chunk's results may be rejected (malformed, or the worker could not run it)
 /// before its request fails. Results are computed by the same code on every worker, so
@@ -71,11 +89,27 @@ pub type WorkerId = u64;
 struct Chunk {
     message: v1::EvaluationBatch,
     env: EnvSpec,
-    offset: usize,
-    reply: mpsc::Sender<ChunkOutcome>,
     holder: Option<WorkerId>,
     /// Workers whose results for it were rejected (it goes to others first).
     rejected_by: Vec<WorkerId>,
+    kind: ChunkKind,
+}
+
+enum ChunkKind {
+    /// Policies an evaluator waits for.
+    Primary {
+        offset: usize,
+        reply: mpsc::Sender<ChunkOutcome>,
+        /// The experiment's rollback mark when it was submitted (see [`Rollback`]).
+        mark: u64,
+        /// Answers held back until verified: the first worker's, then a disagreeing
+        /// second worker's.
+        claims: Vec<Claim>,
+        /// Its copy out for a second opinion, if any.
+        copy: Option<u64>,
+    },
+    /// A copy of primary chunk `of` for a second opinion; never sent to `exclude`.
+    SecondOpinion { of: u64, exclude: WorkerId },
 }
 
 struct Worker {
@@ -87,6 +121,10 @@ struct Worker {
     /// them are expected and dropped quietly.
     released: HashSet<u64>,
     outbox: UnboundedSender<v1::MasterMessage>,
+    /// Fired to end the worker's stream when it is found returning wrong results.
+    disconnect: Option<oneshot::Sender<String>>,
+    /// Its answers accepted so far (the first [`ALWAYS_VERIFIED_FIRST`] are verified).
+    answered: u64,
 }
 
 #[derive(Default)]
@@ -97,6 +135,18 @@ struct State {
     chunks: HashMap<u64, Chunk>,
     workers: BTreeMap<WorkerId, Worker>,
     counters: Counters,
+    selector: Selector,
+    /// Where the master's own evaluations for verification go; `None` without verification.
+    local: Option<mpsc::Sender<LocalJob>>,
+    /// Names of workers found returning wrong results, with the reason: refused at join.
+    banned: HashMap<String, String>,
+    /// Per experiment, per worker: the lowest rollback mark among its results that were
+    /// delivered unverified.
+    unverified: HashMap<String, HashMap<WorkerId, u64>>,
+    /// Rollbacks the experiments have not taken yet.
+    rollbacks: HashMap<String, Rollback>,
+    /// Verification work per experiment.
+    stats: HashMap<String, VerificationStats>,
 }
 
 /// Running totals, for logs and tests.
@@ -114,6 +164,14 @@ pub struct Counters {
     pub requeued: u64,
     /// Chunks given up after [`MAX_CHUNK_REJECTIONS`] rejections.
     pub failed: u64,
+    /// Chunks whose answer was checked by a second evaluation.
+    pub verified: u64,
+    /// Policies evaluated again for verification (by workers or by the master).
+    pub verification_evaluations: u64,
+    /// Verifications in which two answers differed.
+    pub mismatches: u64,
+    /// Workers found returning wrong results (disconnected and banned).
+    pub condemned: u64,
 }
 
 /// What became of one result a worker sent.
@@ -153,9 +211,95 @@ impl std::fmt::Debug for Dispatcher {
 }
 
 impl Dispatcher {
-    /// An empty dispatcher.
+    /// An empty dispatcher that trusts every well-formed answer.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An empty dispatcher that verifies `share` (0 to 1) of every worker's answers, and
+    /// the first [`ALWAYS_VERIFIED_FIRST`] of each when `share > 0`. Its own evaluations
+    /// (second opinions when only one worker is connected, and every tie-break) run on
+    /// one thread of this process.
+    pub fn with_verification(share: f64) -> Arc<Self> {
+        if share.is_nan() || share <= 0.0 {
+            return Arc::new(Self::new());
+        }
+        Arc::new_cyclic(|weak: &Weak<Self>| {
+            let (jobs, queue) = mpsc::channel();
+            let weak = weak.clone();
+            // Ends when the dispatcher (the only sender's owner) is dropped.
+            std::thread::Builder::new()
+                .name("poms-verify".into())
+                .spawn(move || {
+                    super::verification::run_local_jobs(&queue, |of, evaluations| {
+                        if let Some(dispatcher) = weak.upgrade() {
+                            dispatcher.complete_local(of, evaluations);
+                        }
+                    })
+                })
+                .map_or_else(
+                    |error| {
+                        tracing::warn!("no verification thread ({error}); verification off");
+                        Self::new()
+                    },
+                    |_| Self {
+                        state: Mutex::new(State {
+                            selector: Selector::new(share),
+                            local: Some(jobs),
+                            ..State::default()
+                        }),
+                    },
+                )
+        })
+    }
+
+    /// Whether it verifies workers' answers (so a worker can be found wrong).
+    pub fn verifies(&self) -> bool {
+        self.lock().local.is_some()
+    }
+
+    /// Why the worker named `name` is banned, if it is.
+    pub fn banned(&self, name: &str) -> Option<String> {
+        self.lock().banned.get(name).cloned()
+    }
+
+    /// The rollback `experiment_id` must take, if one of its workers was found wrong;
+    /// taking it clears it and the experiment's record of unverified results.
+    pub fn take_rollback(&self, experiment_id: &str) -> Option<Rollback> {
+        let mut state = self.lock();
+        let rollback = state.rollbacks.remove(experiment_id)?;
+        state.unverified.remove(experiment_id);
+        Some(rollback)
+    }
+
+    /// Verification work done for `experiment_id` so far.
+    pub fn verification_of(&self, experiment_id: &str) -> VerificationStats {
+        self.lock()
+            .stats
+            .get(experiment_id)
+            .copied()
+            .unwrap_or_default()
+    }
+
+    /// Forgets what the dispatcher keeps about a finished experiment.
+    pub fn forget_experiment(&self, experiment_id: &str) {
+        let mut state = self.lock();
+        state.unverified.remove(experiment_id);
+        state.rollbacks.remove(experiment_id);
+        state.stats.remove(experiment_id);
+    }
+
+    /// A receiver that fires (with the reason) when `worker` is to be disconnected for
+    /// wrong results. One per worker; `None` if it is gone or was asked already.
+    pub fn disconnect_signal(&self, worker: WorkerId) -> Option<oneshot::Receiver<String>> {
+        let mut state = self.lock();
+        let w = state.workers.get_mut(&worker)?;
+        if w.disconnect.is_some() {
+            return None;
+        }
+        let (fire, signal) = oneshot::channel();
+        w.disconnect = Some(fire);
+        Some(signal)
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, State> {
@@ -187,7 +331,8 @@ impl Dispatcher {
     }
 
     /// Queues `policies` for evaluation in chunks of at most `chunk_size`, returning the
-    /// chunk ids (to abandon them later) and the channel their replies arrive on.
+    /// chunk ids (to abandon them later) and the channel their replies arrive on. `mark`
+    /// is the experiment's rollback mark (see [`Rollback`]).
     pub fn submit(
         &self,
         experiment_id: &str,
@@ -195,6 +340,7 @@ impl Dispatcher {
         task_seed: u64,
         policies: &[Vec<f32>],
         chunk_size: usize,
+        mark: u64,
     ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
         let (reply, replies) = mpsc::channel();
         let param_count = env.param_count();
@@ -221,10 +367,15 @@ impl Dispatcher {
                 Chunk {
                     message,
                     env: env.clone(),
-                    offset: index * chunk_size.max(1),
-                    reply: reply.clone(),
                     holder: None,
                     rejected_by: Vec::new(),
+                    kind: ChunkKind::Primary {
+                        offset: index * chunk_size.max(1),
+                        reply: reply.clone(),
+                        mark,
+                        claims: Vec::new(),
+                        copy: None,
+                    },
                 },
             );
             state.queue.push_back(batch_id);
@@ -237,7 +388,20 @@ impl Dispatcher {
     /// Forgets chunks nobody waits for any more (a cancelled experiment).
     pub fn abandon(&self, batch_ids: &[u64]) {
         let mut state = self.lock();
+        let mut gone: Vec<u64> = batch_ids.to_vec();
         for id in batch_ids {
+            if let Some(Chunk {
+                kind:
+                    ChunkKind::Primary {
+                        copy: Some(copy), ..
+                    },
+                ..
+            }) = state.chunks.get(id)
+            {
+                gone.push(*copy);
+            }
+        }
+        for id in &gone {
             if let Some(chunk) = state.chunks.remove(id)
                 && let Some(holder) = chunk.holder
                 && let Some(worker) = state.workers.get_mut(&holder)
@@ -246,7 +410,7 @@ impl Dispatcher {
                 worker.released.insert(*id);
             }
         }
-        state.queue.retain(|id| !batch_ids.contains(id));
+        state.queue.retain(|id| !gone.contains(id));
     }
 
     /// Registers a worker stream; batches for it go to `outbox`.
@@ -268,6 +432,8 @@ impl Dispatcher {
                 holding: HashSet::new(),
                 released: HashSet::new(),
                 outbox,
+                disconnect: None,
+                answered: 0,
             },
         );
         id
@@ -339,19 +505,14 @@ impl Dispatcher {
             return ResultOutcome::NotHeld;
         };
         let refused = result.evaluations.is_empty() && chunk.message.count > 0;
-        match parse_result(chunk, result) {
+        let parsed = parse_result(chunk, result);
+        if let Some(w) = state.workers.get_mut(&worker) {
+            w.holding.remove(&result.batch_id);
+        }
+        let outcome = match parsed {
             Ok(evaluations) => {
-                if let Some(chunk) = state.chunks.remove(&result.batch_id) {
-                    // The evaluator may have given up (cancelled); nothing to deliver then.
-                    let _ = chunk.reply.send(Ok(ChunkReply {
-                        offset: chunk.offset,
-                        evaluations,
-                    }));
-                }
-                if let Some(w) = state.workers.get_mut(&worker) {
-                    w.holding.remove(&result.batch_id);
-                }
                 state.counters.accepted += 1;
+                accept(&mut state, result.batch_id, worker, evaluations);
                 ResultOutcome::Accepted
             }
             Err(problem) => {
@@ -360,37 +521,304 @@ impl Dispatcher {
                 } else {
                     problem
                 };
-                if let Some(w) = state.workers.get_mut(&worker) {
-                    w.holding.remove(&result.batch_id);
-                }
-                state.counters.rejected += 1;
-                let Some(chunk) = state.chunks.get_mut(&result.batch_id) else {
-                    return ResultOutcome::Rejected(problem);
-                };
-                chunk.holder = None;
-                chunk.rejected_by.push(worker);
-                let attempts = u32::try_from(chunk.rejected_by.len()).unwrap_or(u32::MAX);
-                if attempts >= MAX_CHUNK_REJECTIONS {
-                    if let Some(chunk) = state.chunks.remove(&result.batch_id) {
-                        // The evaluator may have given up already; nobody to tell then.
-                        let _ = chunk.reply.send(Err(ChunkFailed {
-                            batch_id: result.batch_id,
-                            experiment_id: chunk.message.experiment_id.clone(),
-                            attempts,
-                            problem: problem.clone(),
-                        }));
-                    }
-                    state.counters.failed += 1;
-                } else {
-                    state.queue.push_front(result.batch_id);
-                }
-                pump(&mut state);
+                reject(&mut state, result.batch_id, worker, &problem);
                 if refused {
                     ResultOutcome::Refused(problem)
                 } else {
                     ResultOutcome::Rejected(problem)
                 }
             }
+        };
+        pump(&mut state);
+        outcome
+    }
+
+    /// The master's own evaluation of primary chunk `of` (a second opinion or a
+    /// tie-break): it is the reference, so every held answer that differs condemns its
+    /// worker, and it is what the evaluator gets.
+    fn complete_local(&self, of: u64, evaluations: Vec<Evaluation>) {
+        let mut state = self.lock();
+        let Some(chunk) = state.chunks.remove(&of) else {
+            return; // abandoned meanwhile
+        };
+        let experiment = chunk.message.experiment_id.clone();
+        let ChunkKind::Primary {
+            offset,
+            reply,
+            claims,
+            ..
+        } = chunk.kind
+        else {
+            return;
+        };
+        state.counters.verified += 1;
+        add_verification_work(&mut state, &experiment, evaluations.len());
+        for claim in &claims {
+            if let Some(difference) = first_difference(&claim.evaluations, &evaluations) {
+                state.counters.mismatches += 1;
+                let reason = format!(
+                    "its answer to batch {of} of experiment {experiment} differs from the \
+                     master's own evaluation: {difference}"
+                );
+                condemn(&mut state, claim.worker, &claim.name, &reason);
+            }
+        }
+        // The evaluator may have given up (cancelled); nothing to deliver then.
+        let _ = reply.send(Ok(ChunkReply {
+            offset,
+            evaluations,
+        }));
+        pump(&mut state);
+    }
+}
+
+/// A well-formed answer of `worker` to chunk `batch_id`: delivered, held back for a
+/// second opinion, or compared with the answer it is a second opinion on.
+fn accept(state: &mut State, batch_id: u64, worker: WorkerId, evaluations: Vec<Evaluation>) {
+    let Some(chunk) = state.chunks.get_mut(&batch_id) else {
+        return;
+    };
+    chunk.holder = None;
+    let name = state
+        .workers
+        .get(&worker)
+        .map_or_else(|| format!("worker {worker}"), |w| w.name.clone());
+    match &mut chunk.kind {
+        ChunkKind::SecondOpinion { of, .. } => {
+            let of = *of;
+            let experiment = chunk.message.experiment_id.clone();
+            state.chunks.remove(&batch_id);
+            add_verification_work(state, &experiment, evaluations.len());
+            let Some(primary) = state.chunks.get_mut(&of) else {
+                return; // abandoned meanwhile
+            };
+            let ChunkKind::Primary {
+                offset,
+                claims,
+                copy,
+                ..
+            } = &mut primary.kind
+            else {
+                return;
+            };
+            *copy = None;
+            let agrees = claims
+                .first()
+                .is_some_and(|first| first_difference(&first.evaluations, &evaluations).is_none());
+            if agrees {
+                let offset = *offset;
+                if let Some(Chunk {
+                    kind: ChunkKind::Primary { reply, .. },
+                    ..
+                }) = state.chunks.remove(&of)
+                {
+                    state.counters.verified += 1;
+                    let _ = reply.send(Ok(ChunkReply {
+                        offset,
+                        evaluations,
+                    }));
+                }
+            } else {
+                // Two workers disagree: the master's own evaluation decides.
+                state.counters.mismatches += 1;
+                claims.push(Claim {
+                    worker,
+                    name,
+                    evaluations,
+                });
+                queue_local(state, of);
+            }
+        }
+        ChunkKind::Primary {
+            offset,
+            mark,
+            claims,
+            copy,
+            ..
+        } => {
+            let answered = state.workers.get(&worker).map_or(u64::MAX, |w| w.answered);
+            if let Some(w) = state.workers.get_mut(&worker) {
+                w.answered += 1;
+            }
+            let verify = state.local.is_some()
+                && (answered < ALWAYS_VERIFIED_FIRST || state.selector.pick());
+            if verify {
+                claims.push(Claim {
+                    worker,
+                    name,
+                    evaluations,
+                });
+                let copy_id = state.next_batch_id;
+                state.next_batch_id += 1;
+                *copy = Some(copy_id);
+                let mut message = chunk.message.clone();
+                message.batch_id = copy_id;
+                let env = chunk.env.clone();
+                state.chunks.insert(
+                    copy_id,
+                    Chunk {
+                        message,
+                        env,
+                        holder: None,
+                        rejected_by: Vec::new(),
+                        kind: ChunkKind::SecondOpinion {
+                            of: batch_id,
+                            exclude: worker,
+                        },
+                    },
+                );
+                // Its iteration waits on it: ahead of everything else.
+                state.queue.push_front(copy_id);
+                return;
+            }
+            let (offset, mark) = (*offset, *mark);
+            let experiment = chunk.message.experiment_id.clone();
+            if let Some(Chunk {
+                kind: ChunkKind::Primary { reply, .. },
+                ..
+            }) = state.chunks.remove(&batch_id)
+            {
+                let _ = reply.send(Ok(ChunkReply {
+                    offset,
+                    evaluations,
+                }));
+            }
+            if state.local.is_some() {
+                let first = state
+                    .unverified
+                    .entry(experiment)
+                    .or_default()
+                    .entry(worker)
+                    .or_insert(mark);
+                *first = (*first).min(mark);
+            }
+        }
+    }
+}
+
+/// A malformed answer or a refusal of `worker` to chunk `batch_id`: the chunk goes to
+/// another worker, and a primary rejected [`MAX_CHUNK_REJECTIONS`] times fails its
+/// request. A second opinion is not worth five tries: the master gives it instead.
+fn reject(state: &mut State, batch_id: u64, worker: WorkerId, problem: &str) {
+    state.counters.rejected += 1;
+    let Some(chunk) = state.chunks.get_mut(&batch_id) else {
+        return;
+    };
+    chunk.holder = None;
+    chunk.rejected_by.push(worker);
+    let attempts = u32::try_from(chunk.rejected_by.len()).unwrap_or(u32::MAX);
+    match &chunk.kind {
+        ChunkKind::SecondOpinion { of, .. } => {
+            let of = *of;
+            state.chunks.remove(&batch_id);
+            if let Some(Chunk {
+                kind: ChunkKind::Primary { copy, .. },
+                ..
+            }) = state.chunks.get_mut(&of)
+            {
+                *copy = None;
+            }
+            queue_local(state, of);
+        }
+        ChunkKind::Primary { .. } if attempts >= MAX_CHUNK_REJECTIONS => {
+            if let Some(Chunk {
+                kind: ChunkKind::Primary { reply, .. },
+                message,
+                ..
+            }) = state.chunks.remove(&batch_id)
+            {
+                // The evaluator may have given up already; nobody to tell then.
+                let _ = reply.send(Err(ChunkFailed {
+                    batch_id,
+                    experiment_id: message.experiment_id,
+                    attempts,
+                    problem: problem.to_owned(),
+                }));
+            }
+            state.counters.failed += 1;
+        }
+        ChunkKind::Primary { .. } => state.queue.push_front(batch_id),
+    }
+}
+
+/// Sends primary chunk `of` to the master's own evaluator.
+fn queue_local(state: &mut State, of: u64) {
+    let Some(chunk) = state.chunks.get(&of) else {
+        return;
+    };
+    let job = LocalJob {
+        of,
+        env: chunk.env.clone(),
+        task_seed: chunk.message.task_seed,
+        params: chunk.message.params.clone(),
+    };
+    if let Some(local) = &state.local
+        && local.send(job).is_ok()
+    {
+        return;
+    }
+    // No evaluator of its own (verification off or its thread gone): the chunk cannot be
+    // decided, so it fails rather than waiting forever.
+    if let Some(Chunk {
+        kind: ChunkKind::Primary { reply, .. },
+        message,
+        ..
+    }) = state.chunks.remove(&of)
+    {
+        let _ = reply.send(Err(ChunkFailed {
+            batch_id: of,
+            experiment_id: message.experiment_id,
+            attempts: 0,
+            problem: "the master's verification thread is gone".into(),
+        }));
+    }
+}
+
+fn add_verification_work(state: &mut State, experiment: &str, policies: usize) {
+    state.counters.verification_evaluations += policies as u64;
+    state
+        .stats
+        .entry(experiment.to_owned())
+        .or_default()
+        .evaluations += policies as u64;
+}
+
+/// `worker` returned wrong results: banned by name, disconnected (its chunks re-queued),
+/// and every experiment holding its unverified results told to roll back.
+fn condemn(state: &mut State, worker: WorkerId, name: &str, reason: &str) {
+    tracing::warn!(worker = %name, "worker condemned: {reason}");
+    state.counters.condemned += 1;
+    state.banned.insert(name.to_owned(), reason.to_owned());
+    if let Some(mut gone) = state.workers.remove(&worker) {
+        if let Some(fire) = gone.disconnect.take() {
+            let _ = fire.send(reason.to_owned());
+        }
+        let mut held: Vec<u64> = gone.holding.into_iter().collect();
+        held.sort_unstable_by(|a, b| b.cmp(a));
+        for id in held {
+            if let Some(chunk) = state.chunks.get_mut(&id) {
+                chunk.holder = None;
+                state.queue.push_front(id);
+                state.counters.requeued += 1;
+            }
+        }
+    }
+    for (experiment, workers) in &mut state.unverified {
+        if let Some(mark) = workers.remove(&worker) {
+            let rollback = state
+                .rollbacks
+                .entry(experiment.clone())
+                .or_insert_with(|| Rollback {
+                    mark,
+                    worker: name.to_owned(),
+                    reason: reason.to_owned(),
+                });
+            if mark < rollback.mark {
+                rollback.mark = mark;
+            }
+        }
+        if let Some(stats) = state.stats.get_mut(experiment) {
+            stats.workers_refused += 1;
         }
     }
 }
@@ -427,6 +855,36 @@ fn parse_result(chunk: &Chunk, result: &v1::EvaluationResult) -> Result<Vec<Eval
 /// chunk that a worker's results were rejected for goes to another worker first: to that
 /// one only once every connected worker has had it rejected.
 fn pump(state: &mut State) {
+    // A second opinion that no connected worker may give is the master's to give.
+    let orphans: Vec<u64> = state
+        .queue
+        .iter()
+        .filter(|id| match state.chunks.get(id) {
+            Some(Chunk {
+                kind: ChunkKind::SecondOpinion { exclude, .. },
+                ..
+            }) => state.workers.keys().all(|w| w == exclude),
+            _ => false,
+        })
+        .copied()
+        .collect();
+    for copy in orphans {
+        state.queue.retain(|id| *id != copy);
+        if let Some(Chunk {
+            kind: ChunkKind::SecondOpinion { of, .. },
+            ..
+        }) = state.chunks.remove(&copy)
+        {
+            if let Some(Chunk {
+                kind: ChunkKind::Primary { copy, .. },
+                ..
+            }) = state.chunks.get_mut(&of)
+            {
+                *copy = None;
+            }
+            queue_local(state, of);
+        }
+    }
     while !state.queue.is_empty() {
         let mut ready: Vec<(WorkerId, u32)> = state
             .workers
@@ -445,6 +903,10 @@ fn pump(state: &mut State) {
                 .position(|batch_id| match state.chunks.get(batch_id) {
                     // Abandoned: taken off the queue below like any other.
                     None => true,
+                    Some(Chunk {
+                        kind: ChunkKind::SecondOpinion { exclude, .. },
+                        ..
+                    }) => *exclude != worker_id,
                     Some(chunk) => {
                         !chunk.rejected_by.contains(&worker_id)
                             || state.workers.keys().all(|w| chunk.rejected_by.contains(w))
@@ -515,7 +977,7 @@ mod tests {
         let (tx, mut rx) = unbounded_channel();
         let worker = dispatcher.add_worker("w", 1, tx);
         let policies = vec![vec![0.0; env.param_count()]; 5];
-        let (ids, replies) = dispatcher.submit("e", &env, 0, &policies, 2);
+        let (ids, replies) = dispatcher.submit("e", &env, 0, &policies, 2, 0);
         assert_eq!(ids.len(), 3);
         assert!(next_batch(&mut rx).is_none(), "no credit, nothing sent");
         dispatcher.grant(worker, 1);
@@ -545,7 +1007,7 @@ mod tests {
         let a = dispatcher.add_worker("a", 1, tx_a);
         dispatcher.grant(a, 5);
         let (_, replies) =
-            dispatcher.submit("e", &env, 0, &vec![vec![0.0; env.param_count()]; 4], 2);
+            dispatcher.submit("e", &env, 0, &vec![vec![0.0; env.param_count()]; 4], 2, 0);
         let held = [next_batch(&mut rx_a), next_batch(&mut rx_a)];
         assert!(held.iter().all(Option::is_some));
         assert_eq!(dispatcher.remove_worker(a), 2);
@@ -574,7 +1036,7 @@ mod tests {
         let (tx, mut rx) = unbounded_channel();
         let worker = dispatcher.add_worker("w", 1, tx);
         dispatcher.grant(worker, 1);
-        let (_, replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4, 0);
         let batch = next_batch(&mut rx).expect("sent");
         let mut bad = ok_result(&batch);
         bad.evaluations[0].descriptor[1] = f32::NAN;
@@ -633,7 +1095,7 @@ mod tests {
             }
         );
         let policies = vec![vec![0.0; env.param_count()]; 40];
-        let _pending = dispatcher.submit("e", &env, 0, &policies, 1);
+        let _pending = dispatcher.submit("e", &env, 0, &policies, 1, 0);
         let mut held = Vec::new();
         while let Some(batch) = next_batch(&mut rx) {
             held.push(batch);
@@ -661,7 +1123,7 @@ mod tests {
         let (tx_good, mut rx_good) = unbounded_channel();
         let good = dispatcher.add_worker("good", 1, tx_good);
         dispatcher.grant(bad, 1);
-        let (_, replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4, 0);
         let batch = next_batch(&mut rx_bad).expect("sent to the one with credit");
         assert!(matches!(
             dispatcher.complete(bad, &malformed(&batch)),
@@ -688,7 +1150,7 @@ mod tests {
         let dispatcher = Dispatcher::new();
         let (tx, mut rx) = unbounded_channel();
         let worker = dispatcher.add_worker("w", 1, tx);
-        let (_, replies) = dispatcher.submit("e7", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let (_, replies) = dispatcher.submit("e7", &env, 0, &[vec![0.0; env.param_count()]], 4, 0);
         for attempt in 1..=MAX_CHUNK_REJECTIONS {
             dispatcher.grant(worker, 1);
             let batch = next_batch(&mut rx).expect("sent again: the only worker");
@@ -716,6 +1178,164 @@ mod tests {
         assert_eq!(dispatcher.counters().failed, 1);
     }
 
+    /// What an honest worker answers: the real rollouts of the batch's policies.
+    fn true_result(batch: &v1::EvaluationBatch) -> v1::EvaluationResult {
+        let env = poms_proto::wire::env_from_wire(batch.env)
+            .expect("env")
+            .spec();
+        let flat =
+            poms_proto::unpack_f32(&batch.params, (batch.count * batch.param_count) as usize)
+                .expect("params");
+        v1::EvaluationResult {
+            batch_id: batch.batch_id,
+            experiment_id: batch.experiment_id.clone(),
+            evaluations: flat
+                .chunks(batch.param_count as usize)
+                .map(|p| {
+                    poms_proto::wire::evaluation_to_wire(&poms_envs::rollout(
+                        &env,
+                        p,
+                        batch.task_seed,
+                    ))
+                })
+                .collect(),
+        }
+    }
+
+    /// A liar's answer: the truth with the first descriptor value nudged by one bit.
+    fn lie(batch: &v1::EvaluationBatch) -> v1::EvaluationResult {
+        let mut result = true_result(batch);
+        let value = &mut result.evaluations[0].descriptor[0];
+        *value = f32::from_bits(value.to_bits() ^ 1);
+        result
+    }
+
+    fn policies(env: &EnvSpec, n: usize) -> Vec<Vec<f32>> {
+        (0..n)
+            .map(|i| vec![0.01 * i as f32; env.param_count()])
+            .collect()
+    }
+
+    fn wait(replies: &mpsc::Receiver<ChunkOutcome>) -> ChunkReply {
+        replies
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("a reply within a minute")
+            .expect("answered")
+    }
+
+    #[test]
+    fn a_checked_answer_waits_for_another_worker_to_agree() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::with_verification(1.0);
+        let (tx_a, mut rx_a) = unbounded_channel();
+        let a = dispatcher.add_worker("a", 1, tx_a);
+        let (tx_b, mut rx_b) = unbounded_channel();
+        let b = dispatcher.add_worker("b", 1, tx_b);
+        dispatcher.grant(a, 1);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &policies(&env, 2), 2, 0);
+        let batch = next_batch(&mut rx_a).expect("sent to a");
+        let answer = true_result(&batch);
+        assert_eq!(dispatcher.complete(a, &answer), ResultOutcome::Accepted);
+        assert!(replies.try_recv().is_err(), "held back until checked");
+        dispatcher.grant(a, 1);
+        assert!(
+            next_batch(&mut rx_a).is_none(),
+            "never checked by its own worker"
+        );
+        dispatcher.grant(b, 1);
+        let copy = next_batch(&mut rx_b).expect("the copy goes to b");
+        assert_ne!(copy.batch_id, batch.batch_id);
+        assert_eq!(copy.params, batch.params);
+        assert_eq!(
+            dispatcher.complete(b, &true_result(&copy)),
+            ResultOutcome::Accepted
+        );
+        let reply = wait(&replies);
+        assert_eq!(
+            reply.evaluations,
+            poms_envs::evaluate_batch(&env, 0, &policies(&env, 2), 1)
+        );
+        let counters = dispatcher.counters();
+        assert_eq!(
+            (counters.verified, counters.verification_evaluations),
+            (1, 2)
+        );
+        assert_eq!(dispatcher.verification_of("e").evaluations, 2);
+    }
+
+    #[test]
+    fn a_lone_liar_is_checked_by_the_master_condemned_and_banned() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::with_verification(0.05);
+        let (tx, mut rx) = unbounded_channel();
+        let liar = dispatcher.add_worker("liar", 1, tx);
+        let mut kicked = dispatcher.disconnect_signal(liar).expect("a signal");
+        dispatcher.grant(liar, 1);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &policies(&env, 3), 3, 0);
+        let batch = next_batch(&mut rx).expect("sent");
+        // Its first answers are always checked, whatever the share.
+        assert_eq!(
+            dispatcher.complete(liar, &lie(&batch)),
+            ResultOutcome::Accepted
+        );
+        let reply = wait(&replies);
+        assert_eq!(
+            reply.evaluations,
+            poms_envs::evaluate_batch(&env, 0, &policies(&env, 3), 1),
+            "the evaluator gets the master's own evaluation"
+        );
+        let reason = kicked.try_recv().expect("disconnected");
+        assert!(
+            reason.contains("differs from the master's own evaluation"),
+            "{reason}"
+        );
+        assert!(dispatcher.banned("liar").is_some());
+        assert_eq!(dispatcher.worker_count(), 0);
+        assert_eq!(dispatcher.counters().condemned, 1);
+    }
+
+    #[test]
+    fn a_worker_found_wrong_sends_back_the_experiments_it_answered_unchecked() {
+        let env = EnvKind::Striker2d.spec();
+        // Practically nothing is checked after each worker's first two answers.
+        let dispatcher = Dispatcher::with_verification(1e-12);
+        let (tx_a, mut rx_a) = unbounded_channel();
+        let a = dispatcher.add_worker("a", 1, tx_a);
+        let (tx_b, mut rx_b) = unbounded_channel();
+        let b = dispatcher.add_worker("b", 1, tx_b);
+        // a's first two answers are honest and checked by b.
+        for _ in 0..2 {
+            dispatcher.grant(a, 1);
+            let (_, replies) = dispatcher.submit("e", &env, 0, &policies(&env, 1), 1, 3);
+            let batch = next_batch(&mut rx_a).expect("to a");
+            dispatcher.complete(a, &true_result(&batch));
+            dispatcher.grant(b, 1);
+            let copy = next_batch(&mut rx_b).expect("copy to b");
+            dispatcher.complete(b, &true_result(&copy));
+            wait(&replies);
+        }
+        // Its third goes through unchecked, at mark 7.
+        dispatcher.grant(a, 1);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &policies(&env, 1), 1, 7);
+        let batch = next_batch(&mut rx_a).expect("to a");
+        dispatcher.complete(a, &true_result(&batch));
+        wait(&replies);
+        assert_eq!(dispatcher.take_rollback("e"), None);
+        // b's first answer is checked by a, which lies: the master decides against a.
+        dispatcher.grant(b, 1);
+        let (_, replies) = dispatcher.submit("e", &env, 0, &policies(&env, 1), 1, 9);
+        let batch = next_batch(&mut rx_b).expect("to b");
+        dispatcher.complete(b, &true_result(&batch));
+        dispatcher.grant(a, 1);
+        let copy = next_batch(&mut rx_a).expect("copy to a");
+        dispatcher.complete(a, &lie(&copy));
+        wait(&replies);
+        let rollback = dispatcher.take_rollback("e").expect("a rollback");
+        assert_eq!((rollback.mark, rollback.worker.as_str()), (7, "a"));
+        assert!(dispatcher.banned("a").is_some() && dispatcher.banned("b").is_none());
+        assert_eq!(dispatcher.take_rollback("e"), None, "taken once");
+    }
+
     #[test]
     fn late_results_of_a_cancelled_chunk_are_expected_others_are_not() {
         let env = EnvKind::Striker2d.spec();
@@ -723,7 +1343,8 @@ mod tests {
         let (tx, mut rx) = unbounded_channel();
         let worker = dispatcher.add_worker("w", 1, tx);
         dispatcher.grant(worker, 2);
-        let (ids, _replies) = dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4);
+        let (ids, _replies) =
+            dispatcher.submit("e", &env, 0, &[vec![0.0; env.param_count()]], 4, 0);
         let batch = next_batch(&mut rx).expect("sent");
         dispatcher.abandon(&ids);
         assert_eq!(

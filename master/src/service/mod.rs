@@ -5,6 +5,8 @@
 //!   "no evaluation lost or applied twice" live here.
 //! - [`remote_pool`]: the [`crate::evaluator::Evaluator`] over the dispatcher, so the
 //!   same driver runs embedded or distributed.
+//! - [`verification`]: which workers' answers are checked and how, and the rollback an
+//!   experiment takes when a worker was wrong.
 //! - [`workers_api`], [`experiments_api`]: the two gRPC services; [`registry`]: the
 //!   experiments and their threads; [`auth`]: the shared bearer token.
 //!
@@ -12,10 +14,12 @@
 //! standard probes and `grpcurl list` work; everything else needs it when one is set.
 
 pub mod auth;
+pub mod checkpoint_history;
 pub mod dispatcher;
 pub mod experiments_api;
 pub mod registry;
 pub mod remote_pool;
+pub mod verification;
 pub mod workers_api;
 
 use std::future::Future;
@@ -52,7 +56,15 @@ pub struct ServeConfig {
     pub limits: Limits,
     /// Resume the interrupted experiments found under `results_root` at start-up.
     pub resume: bool,
+    /// Share of every worker's answers evaluated a second time before they are used
+    /// (0 = trust every well-formed answer, 1 = audit every one); see [`verification`].
+    pub verify_share: f64,
 }
+
+/// Default [`ServeConfig::verify_share`]: about one answer in twenty is checked, so a
+/// worker that lies on every batch is caught within its first few (its first
+/// [`dispatcher::ALWAYS_VERIFIED_FIRST`] are always checked) for ~5% more rollouts.
+pub const DEFAULT_VERIFY_SHARE: f64 = 0.05;
 
 impl ServeConfig {
     /// Defaults suited to a LAN or one machine.
@@ -72,6 +84,7 @@ impl ServeConfig {
                 max_memory: crate::cost::default_memory_budget(),
             },
             resume: true,
+            verify_share: DEFAULT_VERIFY_SHARE,
         }
     }
 }
@@ -86,6 +99,12 @@ pub enum ConfigError {
     /// The token would be refused by the workers and clients (and guessed by others).
     #[error("--token / POMS_TOKEN: {0}")]
     Token(#[from] poms_proto::auth::TokenError),
+    /// `verify_share` is not a share.
+    #[error("--verify-share {share} must be a number from 0 (no verification) to 1 (every answer)")]
+    VerifyShare {
+        /// The setting.
+        share: f64,
+    },
     /// `max_chunk` is outside what a batch may hold.
     #[error(
         "--max-chunk {max_chunk} must be between 1 and {} (the most policies a worker accepts in one batch)",
@@ -127,6 +146,11 @@ impl ServeConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         if let Some(token) = &self.token {
             poms_proto::auth::check_token(token)?;
+        }
+        if !(0.0..=1.0).contains(&self.verify_share) {
+            return Err(ConfigError::VerifyShare {
+                share: self.verify_share,
+            });
         }
         let max_chunk = self.limits.max_chunk;
         if max_chunk == 0 || max_chunk > poms_proto::MAX_BATCH_POLICIES as usize {
@@ -175,7 +199,8 @@ pub async fn serve(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServeError> {
-    serve_with_dispatcher(config, Arc::new(Dispatcher::new()), listener, shutdown).await
+    let dispatcher = Dispatcher::with_verification(config.verify_share);
+    serve_with_dispatcher(config, dispatcher, listener, shutdown).await
 }
 
 /// As [`serve`], over a dispatcher the caller keeps a handle to (benchmarks drive it

@@ -2,18 +2,20 @@
 //! progress for watchers, cancellation and archive snapshots.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use poms_proto::v1;
 use tokio::sync::watch;
 
+use super::checkpoint_history::CheckpointHistory;
 use super::dispatcher::Dispatcher;
 use super::remote_pool::RemotePool;
 use crate::archive::{GridArchive, Insertion};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::cost::CostError;
-use crate::driver::{Experiment, IterationRecord, Observer, ObserverError};
+use crate::driver::{DriverError, Experiment, IterationRecord, Observer, ObserverError};
+use crate::evaluator::EvaluatorError;
 use crate::operators::{Candidate, RefitWatcher};
 use crate::output::ArchiveFiles;
 use crate::report::runs::{CoverageRow, read_coverage};
@@ -408,18 +410,24 @@ impl Registry {
         ));
         experiments.push(Arc::clone(&entry));
 
+        let checkpointed_at = Arc::new(AtomicU64::new(match &start {
+            Start::Resumed(i) if !i.starts_over() => evaluations,
+            _ => 0,
+        }));
         let pool = RemotePool::new(
             Arc::clone(&self.dispatcher),
             id.clone(),
             Arc::clone(&entry.cancelled),
             self.limits.max_chunk,
+            Arc::clone(&checkpointed_at),
         );
         let runner = Arc::clone(&entry);
+        let dispatcher = Arc::clone(&self.dispatcher);
         let spawned = std::thread::Builder::new()
             .name(format!("experiment {id}"))
             .spawn(move || {
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    run_experiment(&runner, start, pool);
+                    run_experiment(&runner, start, pool, &dispatcher, &checkpointed_at);
                 }));
                 if let Err(payload) = outcome {
                     // A bug, not bad input: report it rather than leave watchers hanging,
@@ -467,25 +475,67 @@ impl Registry {
     }
 }
 
-fn run_experiment(entry: &Arc<Entry>, start: Start, mut pool: RemotePool) {
-    let mut publisher = Publisher {
-        entry,
-        loop_index: 0,
-    };
-    let (experiment, outcome) = match start {
-        Start::Fresh(mut experiment) => {
-            experiment.watch_refits(refit_publisher(entry));
-            let outcome = results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
-            (*experiment, outcome)
+fn run_experiment(
+    entry: &Arc<Entry>,
+    start: Start,
+    mut pool: RemotePool,
+    dispatcher: &Arc<Dispatcher>,
+    checkpointed_at: &Arc<AtomicU64>,
+) {
+    // Earlier checkpoints are worth keeping only when a worker can be found wrong.
+    let history = dispatcher
+        .verifies()
+        .then(|| CheckpointHistory::of(&entry.dir));
+    let mut start = start;
+    let (experiment, outcome) = loop {
+        let mut publisher = Publisher {
+            entry,
+            loop_index: 0,
+            dispatcher,
+            history: history.as_ref(),
+            checkpointed_at,
+        };
+        let (experiment, outcome) = match start {
+            Start::Fresh(mut experiment) => {
+                experiment.watch_refits(refit_publisher(entry));
+                let outcome =
+                    results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
+                (*experiment, outcome)
+            }
+            Start::Resumed(mut interrupted) => {
+                interrupted.experiment.watch_refits(refit_publisher(entry));
+                entry.set_snapshot(interrupted.experiment.archive());
+                let outcome =
+                    results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);
+                (interrupted.experiment, outcome)
+            }
+        };
+        let Err(ResultsError::Driver(DriverError::Evaluator(EvaluatorError::RollBack {
+            mark,
+            worker,
+            reason,
+        }))) = &outcome
+        else {
+            break (experiment, outcome);
+        };
+        match roll_back(
+            entry,
+            history.as_ref(),
+            *mark,
+            worker,
+            reason,
+            checkpointed_at,
+        ) {
+            Ok(interrupted) => start = Start::Resumed(Box::new(interrupted)),
+            Err(error) => break (experiment, Err(error)),
         }
-        Start::Resumed(mut interrupted) => {
-            interrupted.experiment.watch_refits(refit_publisher(entry));
-            entry.set_snapshot(interrupted.experiment.archive());
-            let outcome =
-                results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);
-            (interrupted.experiment, outcome)
-        }
     };
+    if let Some(history) = &history
+        && let Err(error) = history.remove()
+    {
+        tracing::warn!(experiment = %entry.id, "removing the checkpoint history: {error}");
+    }
+    dispatcher.forget_experiment(&entry.id);
     let cancelled = entry.cancelled.load(Ordering::SeqCst);
     match &outcome {
         Err(_) if cancelled => {
@@ -524,6 +574,49 @@ fn run_experiment(entry: &Arc<Entry>, start: Start, mut pool: RemotePool) {
     }
 }
 
+/// Takes the experiment in `entry.dir` back to its newest kept checkpoint at or before
+/// `mark` evaluations (to its start without one) after `worker` was found wrong, and says
+/// so in its progress and the log.
+fn roll_back(
+    entry: &Entry,
+    history: Option<&CheckpointHistory>,
+    mark: u64,
+    worker: &str,
+    reason: &str,
+    checkpointed_at: &AtomicU64,
+) -> Result<Interrupted, ResultsError> {
+    let io = |error: std::io::Error| ResultsError::Io {
+        path: entry.dir.join(super::checkpoint_history::HISTORY_DIR),
+        source: error,
+    };
+    let back_to = match history {
+        Some(history) => history.restore(mark).map_err(io)?,
+        // Unreachable without verification (nobody is found wrong), but safe: start over.
+        None => {
+            crate::checkpoint::remove(&entry.dir)?;
+            None
+        }
+    };
+    checkpointed_at.store(back_to.unwrap_or(0), Ordering::SeqCst);
+    let note = format!(
+        "worker {worker} was found returning wrong results ({reason}); {}",
+        back_to.map_or_else(
+            || "started over from the beginning".to_owned(),
+            |e| format!("back to the checkpoint at {e} evaluations")
+        )
+    );
+    tracing::warn!(experiment = %entry.id, "{note}");
+    entry.progress.send_modify(|p| {
+        p.rollbacks += 1;
+        p.notes.insert(0, note.clone());
+        p.notes.truncate(MAX_NOTES);
+    });
+    Interrupted::load(&entry.dir)
+}
+
+/// Notes kept in an experiment's progress (the latest).
+const MAX_NOTES: usize = 16;
+
 /// Publishes every refit epoch to the experiment's watchers, and abandons the refit once
 /// the experiment is cancelled (a refit at the paper's schedule can take minutes).
 fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
@@ -545,10 +638,14 @@ fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
     })
 }
 
-/// Publishes progress after every iteration and stops the run once cancelled.
+/// Publishes progress after every iteration and stops the run once cancelled; keeps the
+/// checkpoint history and the rollback mark when workers are verified.
 struct Publisher<'a> {
     entry: &'a Entry,
     loop_index: u64,
+    dispatcher: &'a Dispatcher,
+    history: Option<&'a CheckpointHistory>,
+    checkpointed_at: &'a AtomicU64,
 }
 
 impl Observer for Publisher<'_> {
@@ -563,7 +660,9 @@ impl Observer for Publisher<'_> {
             self.entry.set_snapshot(archive);
             self.loop_index = record.loop_index;
         }
+        let verification = self.dispatcher.verification_of(&self.entry.id);
         self.entry.progress.send_modify(|p| {
+            p.verification_evaluations = verification.evaluations;
             p.evaluations = record.evaluations;
             p.coverage = record.coverage;
             p.filled = record.filled as u64;
@@ -577,6 +676,18 @@ impl Observer for Publisher<'_> {
         if self.entry.cancelled.load(Ordering::SeqCst) {
             return Err("cancelled".into());
         }
+        Ok(())
+    }
+
+    fn checkpointed(&mut self, record: &IterationRecord) -> Result<(), ObserverError> {
+        if let Some(history) = self.history
+            && let Err(error) = history.record(record.evaluations)
+        {
+            // Costs only work: a rollback then goes to an older copy, or starts over.
+            tracing::warn!(experiment = %self.entry.id, "keeping a copy of the checkpoint: {error}");
+        }
+        self.checkpointed_at
+            .store(record.evaluations, Ordering::SeqCst);
         Ok(())
     }
 }
@@ -758,9 +869,14 @@ mod tests {
             parameter_space_share: Some(0.5),
             refit: None,
         };
+        let dispatcher = Dispatcher::new();
+        let checkpointed_at = AtomicU64::new(0);
         let mut iterations = Publisher {
             entry: &entry,
             loop_index: 1,
+            dispatcher: &dispatcher,
+            history: None,
+            checkpointed_at: &checkpointed_at,
         };
         let archive = GridArchive::new(spec.env.spec().grid);
         assert!(iterations.iteration(&record, &[], &[], &archive).is_ok());

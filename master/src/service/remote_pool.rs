@@ -1,7 +1,7 @@
 //! The gRPC implementation of [`Evaluator`]: batches go to whichever workers are connected.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use poms_envs::{EnvSpec, Evaluation};
@@ -16,22 +16,38 @@ pub struct RemotePool {
     experiment_id: String,
     cancelled: Arc<AtomicBool>,
     max_chunk: usize,
+    /// Evaluations at the experiment's latest checkpoint (the rollback mark of what it
+    /// submits now).
+    checkpointed_at: Arc<AtomicU64>,
 }
 
 impl RemotePool {
     /// A pool for one experiment; setting `cancelled` makes a waiting `evaluate` give up.
+    /// `checkpointed_at` is kept by whoever writes the experiment's checkpoints.
     pub fn new(
         dispatcher: Arc<Dispatcher>,
         experiment_id: String,
         cancelled: Arc<AtomicBool>,
         max_chunk: usize,
+        checkpointed_at: Arc<AtomicU64>,
     ) -> Self {
         Self {
             dispatcher,
             experiment_id,
             cancelled,
             max_chunk: max_chunk.max(1),
+            checkpointed_at,
         }
+    }
+
+    /// The rollback the experiment must take, as the error that stops its run.
+    fn rollback(&self) -> Option<EvaluatorError> {
+        let rollback = self.dispatcher.take_rollback(&self.experiment_id)?;
+        Some(EvaluatorError::RollBack {
+            mark: rollback.mark,
+            worker: rollback.worker,
+            reason: rollback.reason,
+        })
     }
 
     /// Chunks small enough that every connected thread gets about two, so one slow worker
@@ -51,10 +67,14 @@ impl Evaluator for RemotePool {
         task_seed: u64,
         batch: &[Vec<f32>],
     ) -> Result<Vec<Evaluation>, EvaluatorError> {
+        if let Some(rollback) = self.rollback() {
+            return Err(rollback);
+        }
         let chunk_size = self.chunk_size(batch.len());
+        let mark = self.checkpointed_at.load(Ordering::SeqCst);
         let (ids, replies) =
             self.dispatcher
-                .submit(&self.experiment_id, env, task_seed, batch, chunk_size);
+                .submit(&self.experiment_id, env, task_seed, batch, chunk_size, mark);
         let mut slots: Vec<Option<Evaluation>> = vec![None; batch.len()];
         let mut waiting = ids.len();
         while waiting > 0 {
@@ -84,6 +104,10 @@ impl Evaluator for RemotePool {
                     ));
                 }
             }
+        }
+        // Nothing of this batch is used if the run must go back anyway.
+        if let Some(rollback) = self.rollback() {
+            return Err(rollback);
         }
         let evaluations: Vec<Evaluation> = slots.into_iter().flatten().collect();
         if evaluations.len() != batch.len() {

@@ -12,6 +12,8 @@ use tokio_stream::StreamExt;
 use tokio_stream::wrappers::UnboundedReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
+use poms_envs::golden::GoldenRollout;
+
 use super::dispatcher::{Dispatcher, ResultOutcome};
 
 /// Bad results in a row (malformed, or for a batch the worker does not hold) after which a
@@ -36,6 +38,8 @@ pub struct WorkersApi {
     dispatcher: Arc<Dispatcher>,
     heartbeats: Heartbeats,
     stopping: watch::Receiver<bool>,
+    /// This build's golden rollouts, which every joining worker must reproduce.
+    golden: Arc<Vec<GoldenRollout>>,
 }
 
 impl WorkersApi {
@@ -50,8 +54,47 @@ impl WorkersApi {
             dispatcher,
             heartbeats,
             stopping,
+            golden: Arc::new(poms_envs::golden::golden_rollouts()),
         }
     }
+}
+
+/// Why a worker's `Hello` is refused beyond its version, or `None` to let it join: its
+/// golden rollouts must match this build's to the bit (else its results would differ from
+/// the embedded run's), and it must not be one found returning wrong results.
+fn refusal(hello: &v1::Hello, ours: &[GoldenRollout], dispatcher: &Dispatcher) -> Option<String> {
+    let name = printable_name(&hello.worker_id);
+    if let Some(reason) = dispatcher.banned(&name) {
+        return Some(format!(
+            "worker {name} is refused for the rest of this master's life: {reason}"
+        ));
+    }
+    let theirs = match poms_proto::wire::goldens_from_wire(&hello.golden) {
+        Ok(theirs) => theirs,
+        Err(problem) => {
+            return Some(format!(
+                "worker {name}: malformed golden rollouts: {problem}"
+            ));
+        }
+    };
+    let difference = poms_envs::golden::compare(ours, &theirs).err()?;
+    let build: String = hello
+        .build
+        .chars()
+        .take(200)
+        .filter(|c| !c.is_control())
+        .collect();
+    Some(format!(
+        "worker {name}'s golden rollout differs from this master's, so its results would \
+         not be the embedded run's: {difference} (worker build: {}; master build: {}); run \
+         the master's build, on a CPU whose floating point agrees",
+        if build.is_empty() {
+            "not reported"
+        } else {
+            &build
+        },
+        poms_envs::golden::BUILD_FINGERPRINT
+    ))
 }
 
 /// Longest worker name kept for the logs, characters.
@@ -106,6 +149,10 @@ impl v1::workers_server::Workers for WorkersApi {
                 hello.version
             )));
         }
+        if let Some(why) = refusal(&hello, &self.golden, &self.dispatcher) {
+            tracing::warn!("worker refused: {why}");
+            return Err(Status::failed_precondition(why));
+        }
         // The name goes into every log line about this worker: keep it short and printable.
         let mut hello = hello;
         hello.worker_id = printable_name(&hello.worker_id);
@@ -117,7 +164,8 @@ impl v1::workers_server::Workers for WorkersApi {
         let worker = self
             .dispatcher
             .add_worker(&hello.worker_id, hello.threads, outbox.clone());
-        tracing::info!(worker = %hello.worker_id, threads = hello.threads, "worker joined");
+        let mut condemned = self.dispatcher.disconnect_signal(worker);
+        tracing::info!(worker = %hello.worker_id, threads = hello.threads, build = %hello.build.chars().take(200).collect::<String>(), "worker joined");
         let dispatcher = Arc::clone(&self.dispatcher);
         let heartbeats = self.heartbeats;
         let mut stopping = self.stopping.clone();
@@ -178,6 +226,9 @@ impl v1::workers_server::Workers for WorkersApi {
                     },
                     _ = stopping.wait_for(|stop| *stop) => {
                         break "the master is shutting down".to_owned();
+                    }
+                    Ok(reason) = async { condemned.as_mut().expect("guarded").await }, if condemned.is_some() => {
+                        break format!("disconnected and refused from now on: {reason}");
                     }
                     _ = ticks.tick() => {
                         if last_heard.elapsed() > heartbeats.timeout {
