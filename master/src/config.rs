@@ -138,6 +138,43 @@ pub struct ExperimentSpec {
     pub manifold: ManifoldConfig,
 }
 
+/// An [`ExperimentSpec`] as a file or a client may give it: every field optional.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PartialSpec {
+    env: Option<EnvKind>,
+    algo: Option<Algo>,
+    seed: Option<u64>,
+    task_seed: Option<u64>,
+    evals: Option<u64>,
+    initial_population: Option<u64>,
+    iterations_per_loop: Option<u64>,
+    batch_size: Option<u64>,
+    sigma: Option<f64>,
+    /// `ManifoldConfig` fills its own missing fields (`#[serde(default)]`).
+    manifold: Option<ManifoldConfig>,
+}
+
+impl PartialSpec {
+    fn complete(self) -> ExperimentSpec {
+        let env = self.env.unwrap_or(EnvKind::Striker2d);
+        let algo = self.algo.unwrap_or(Algo::MapeIso);
+        let mut spec = ExperimentSpec::defaults(env, algo);
+        if let Some(seed) = self.seed {
+            spec.seed = seed;
+            spec.task_seed = seed;
+        }
+        spec.task_seed = self.task_seed.unwrap_or(spec.task_seed);
+        spec.evals = self.evals.unwrap_or(spec.evals);
+        spec.initial_population = self.initial_population.unwrap_or(spec.initial_population);
+        spec.iterations_per_loop = self.iterations_per_loop.unwrap_or(spec.iterations_per_loop);
+        spec.batch_size = self.batch_size.unwrap_or(spec.batch_size);
+        spec.sigma = self.sigma.unwrap_or(spec.sigma);
+        spec.manifold = self.manifold.unwrap_or(spec.manifold);
+        spec
+    }
+}
+
 /// The paper's per-environment PoMS values (Appendix B): (hidden, latent, σ_Θ).
 /// Adding an environment is one line here.
 pub fn paper_manifold(env: EnvKind) -> (usize, usize, f64) {
@@ -359,6 +396,31 @@ impl ExperimentSpec {
         }
     }
 
+    /// The spec a run gets when it names only `env` and `algo`: the paper's schedule,
+    /// 1,000,000 evaluations, seed 0.
+    pub fn defaults(env: EnvKind, algo: Algo) -> Self {
+        Self::paper(env, algo, 1_000_000, 0)
+    }
+
+    /// Parses a spec from TOML in which any field may be left out (see
+    /// [`ExperimentSpec::from_partial`]); unknown fields and bad values are refused with
+    /// the parser's message, which names them.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let given: PartialSpec = toml::from_str(text).map_err(|e| e.to_string())?;
+        Ok(given.complete())
+    }
+
+    /// [`ExperimentSpec::from_toml`] of a TOML table: the fields `given` sets, the rest
+    /// from [`ExperimentSpec::defaults`] for its env and algorithm (striker2d and mape-iso
+    /// when unset); `task_seed` defaults to `seed`, and a `[manifold]` table's missing
+    /// fields take their defaults.
+    pub fn from_partial(given: toml::Table) -> Result<Self, String> {
+        let given: PartialSpec = toml::Value::Table(given)
+            .try_into()
+            .map_err(|e| e.to_string())?;
+        Ok(given.complete())
+    }
+
     /// The manifold hyperparameters with the env's, the algorithm's and the schedule's
     /// values for what is unset.
     pub fn manifold_settings(&self) -> ManifoldSettings {
@@ -567,6 +629,32 @@ impl ExperimentSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_partial_spec_takes_the_defaults_for_what_it_leaves_out() {
+        let spec = ExperimentSpec::from_toml(
+            "env = \"bipedal-kicker\"\nalgo = \"poms\"\nevals = 5000\nseed = 7\n[manifold]\nschedule = \"fast\"\n",
+        )
+        .expect("parses");
+        let mut expected = ExperimentSpec::paper(EnvKind::BipedalKicker, Algo::Poms, 5000, 7);
+        expected.manifold.schedule = TrainSchedule::Fast;
+        assert_eq!(spec, expected);
+        assert_eq!(
+            ExperimentSpec::from_toml("").expect("empty is the default"),
+            ExperimentSpec::defaults(EnvKind::Striker2d, Algo::MapeIso)
+        );
+        let full = toml::to_string(&expected).expect("serialises");
+        assert_eq!(ExperimentSpec::from_toml(&full).expect("full"), expected);
+        for (bad, needle) in [
+            ("evals = 5\nvelocity = 3", "velocity"),
+            ("env = \"mars\"", "env"),
+            ("manifold = 3", "manifold"),
+            ("[manifold]\nwidth = 3", "width"),
+        ] {
+            let problem = ExperimentSpec::from_toml(bad).expect_err(bad);
+            assert!(problem.contains(needle), "{bad}: {problem}");
+        }
+    }
 
     fn spec() -> ExperimentSpec {
         ExperimentSpec::paper(EnvKind::Striker2d, Algo::MapeIso, 1000, 1)

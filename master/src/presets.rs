@@ -161,11 +161,12 @@ pub fn text(name: &str) -> Option<&'static str> {
     PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
 }
 
-/// Parses an experiment spec from TOML (`source_name` names it in errors).
+/// Parses an experiment spec from TOML (`source_name` names it in errors); fields left
+/// out take their defaults ([`ExperimentSpec::from_toml`]).
 pub fn parse(source_name: &str, text: &str) -> Result<ExperimentSpec, PresetError> {
-    toml::from_str(text).map_err(|e| PresetError::Parse {
+    ExperimentSpec::from_toml(text).map_err(|message| PresetError::Parse {
         source_name: source_name.to_owned(),
-        message: e.to_string(),
+        message,
     })
 }
 

@@ -154,7 +154,7 @@ fn print_progress(p: &v1::Progress) {
     };
     let notes: String = p.notes.iter().map(|n| format!(" · note: {n}")).collect();
     println!(
-        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share}{refit}{checked} · {}{error}{notes}",
+        "{} {} {} {} · {}/{} evals · coverage {:.2}% ({} cells) · loop {}{share}{refit}{checked}{error}{notes}",
         p.experiment_id,
         state_name(p.state),
         p.env,
@@ -164,7 +164,6 @@ fn print_progress(p: &v1::Progress) {
         100.0 * p.coverage,
         p.filled,
         p.r#loop,
-        p.results_dir,
     );
 }
 
@@ -205,7 +204,10 @@ async fn wait_done(
 /// Submits one spec; the experiment's id.
 async fn submit_spec(client: &mut Client, spec_toml: String) -> anyhow::Result<String> {
     Ok(client
-        .submit(v1::SubmitRequest { spec_toml })
+        .submit(v1::SubmitRequest {
+            spec_toml,
+            spec: None,
+        })
         .await
         .map_err(status_error)?
         .into_inner()
@@ -275,10 +277,9 @@ pub fn sweep_on_master(
         for id in waiting {
             let last = wait_done(&mut client, id, false).await?;
             println!(
-                "{}: done, coverage {:.2}%, results in {} (on the master)",
+                "{}: done, coverage {:.2}%, results in the master's --results folder under that id",
                 last.experiment_id,
                 100.0 * last.coverage,
-                last.results_dir
             );
         }
         Ok(tally)

@@ -57,8 +57,24 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
         request: Request<v1::SubmitRequest>,
     ) -> Result<Response<v1::SubmitResponse>, Status> {
         let registry = Arc::clone(&self.registry);
-        let spec = request.into_inner().spec_toml;
-        let entry = tokio::task::spawn_blocking(move || registry.submit(&spec))
+        let request = request.into_inner();
+        let typed = match request.spec {
+            Some(_) if !request.spec_toml.is_empty() => {
+                return Err(Status::invalid_argument(
+                    "send the spec either as `spec_toml` or as `spec`, not both",
+                ));
+            }
+            Some(wire) => Some(
+                super::spec_wire::spec_from_wire(&wire)
+                    .map_err(|e| Status::invalid_argument(bounded_message(&format!("invalid spec: {e}"))))?,
+            ),
+            None => None,
+        };
+        let spec_toml = request.spec_toml;
+        let entry = tokio::task::spawn_blocking(move || match typed {
+            Some(spec) => registry.submit_spec(spec),
+            None => registry.submit(&spec_toml),
+        })
             .await
             .map_err(|e| Status::internal(e.to_string()))?
             .map_err(|error| {
@@ -95,6 +111,21 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
             }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn defaults(
+        &self,
+        request: Request<v1::DefaultsRequest>,
+    ) -> Result<Response<v1::ExperimentSpec>, Status> {
+        let request = request.into_inner();
+        let wire = v1::ExperimentSpec {
+            env: request.env,
+            algo: request.algo,
+            ..Default::default()
+        };
+        let spec = super::spec_wire::spec_from_wire(&wire)
+            .map_err(|e| Status::invalid_argument(bounded_message(&e)))?;
+        Ok(Response::new(super::spec_wire::resolved_to_wire(&spec)))
     }
 
     async fn status(

@@ -4,7 +4,7 @@
 //! - [`dispatcher`]: chunks waiting, chunks in flight, worker credit; the promises
 //!   "no evaluation lost or applied twice" live here.
 //! - [`remote_pool`]: the [`crate::evaluator::Evaluator`] over the dispatcher, so the
-//!   same driver runs embedded or distributed.
+//!   same driver runs embedded or distributed; [`spec_wire`]: the typed spec of the API.
 //! - [`verification`]: which workers' answers are checked and how, and the rollback an
 //!   experiment takes when a worker was wrong.
 //! - [`workers_api`], [`experiments_api`]: the two gRPC services; [`registry`]: the
@@ -19,6 +19,7 @@ pub mod dispatcher;
 pub mod experiments_api;
 pub mod registry;
 pub mod remote_pool;
+pub mod spec_wire;
 pub mod verification;
 pub mod workers_api;
 
@@ -271,10 +272,16 @@ pub async fn serve_with_dispatcher(
     health
         .set_serving::<v1::experiments_server::ExperimentsServer<ExperimentsApi>>()
         .await;
+    // Both reflection versions: grpcurl speaks v1, grpcio's reflection client and the
+    // tools built on it still ask v1alpha.
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(poms_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(poms_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
 
     let mut server = Server::builder().tcp_nodelay(true);
     if let Some((cert, key)) = &config.tls {
@@ -284,6 +291,7 @@ pub async fn serve_with_dispatcher(
     server
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(InterceptedService::new(workers, check.clone()))
         .add_service(InterceptedService::new(experiments, check))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)

@@ -102,8 +102,8 @@ impl Entry {
             algo: spec.algo.to_string(),
             budget: spec.evals,
             evaluations,
-            results_dir: dir.display().to_string(),
             spec_toml: toml::to_string(&spec).unwrap_or_default(),
+            spec: Some(super::spec_wire::spec_to_wire(&spec)),
             ..Default::default()
         };
         Self {
@@ -222,8 +222,12 @@ impl Registry {
                 bytes: spec_toml.len(),
             });
         }
-        let spec: ExperimentSpec =
-            toml::from_str(spec_toml).map_err(|e| SubmitError::Parse(e.to_string()))?;
+        let spec = ExperimentSpec::from_toml(spec_toml).map_err(SubmitError::Parse)?;
+        self.submit_spec(spec)
+    }
+
+    /// [`Registry::submit`] of a spec already parsed (from typed fields, say).
+    pub fn submit_spec(&self, spec: ExperimentSpec) -> Result<Arc<Entry>, SubmitError> {
         spec.validate()?;
         if spec.batch_size > self.limits.max_batch_size {
             return Err(SpecError {
