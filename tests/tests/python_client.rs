@@ -37,8 +37,15 @@ fn python() -> PathBuf {
             .arg(&requirements)
             .status()
             .expect("pip runs");
-        assert!(installed.success(), "pip install -r {}", requirements.display());
-        assert!(ready(&python), "the venv imports grpc, grpc_tools and numpy");
+        assert!(
+            installed.success(),
+            "pip install -r {}",
+            requirements.display()
+        );
+        assert!(
+            ready(&python),
+            "the venv imports grpc, grpc_tools and numpy"
+        );
     }
     python
 }

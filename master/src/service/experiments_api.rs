@@ -64,10 +64,9 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
                     "send the spec either as `spec_toml` or as `spec`, not both",
                 ));
             }
-            Some(wire) => Some(
-                super::spec_wire::spec_from_wire(&wire)
-                    .map_err(|e| Status::invalid_argument(bounded_message(&format!("invalid spec: {e}"))))?,
-            ),
+            Some(wire) => Some(super::spec_wire::spec_from_wire(&wire).map_err(|e| {
+                Status::invalid_argument(bounded_message(&format!("invalid spec: {e}")))
+            })?),
             None => None,
         };
         let spec_toml = request.spec_toml;
@@ -75,18 +74,18 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
             Some(spec) => registry.submit_spec(spec),
             None => registry.submit(&spec_toml),
         })
-            .await
-            .map_err(|e| Status::internal(e.to_string()))?
-            .map_err(|error| {
-                let message = bounded_message(&error.to_string());
-                match error {
-                    SubmitError::TooLarge { .. }
-                    | SubmitError::Parse(_)
-                    | SubmitError::Invalid(_) => Status::invalid_argument(message),
-                    SubmitError::TooCostly(_) => Status::resource_exhausted(message),
-                    SubmitError::Results(_) => Status::internal(message),
+        .await
+        .map_err(|e| Status::internal(e.to_string()))?
+        .map_err(|error| {
+            let message = bounded_message(&error.to_string());
+            match error {
+                SubmitError::TooLarge { .. } | SubmitError::Parse(_) | SubmitError::Invalid(_) => {
+                    Status::invalid_argument(message)
                 }
-            })?;
+                SubmitError::TooCostly(_) => Status::resource_exhausted(message),
+                SubmitError::Results(_) => Status::internal(message),
+            }
+        })?;
         Ok(Response::new(v1::SubmitResponse {
             experiment_id: entry.id.clone(),
         }))

@@ -44,11 +44,31 @@ macro_rules! enum_names {
 
 enum_names!(env_name, env_value, v1::Env, "ENV_");
 enum_names!(algo_name, algo_value, v1::Algo, "ALGO_");
-enum_names!(covariance_name, covariance_value, v1::LatentCovariance, "LATENT_COVARIANCE_");
-enum_names!(schedule_name, schedule_value, v1::TrainSchedule, "TRAIN_SCHEDULE_");
-enum_names!(errors_name, errors_value, v1::MixingErrors, "MIXING_ERRORS_");
+enum_names!(
+    covariance_name,
+    covariance_value,
+    v1::LatentCovariance,
+    "LATENT_COVARIANCE_"
+);
+enum_names!(
+    schedule_name,
+    schedule_value,
+    v1::TrainSchedule,
+    "TRAIN_SCHEDULE_"
+);
+enum_names!(
+    errors_name,
+    errors_value,
+    v1::MixingErrors,
+    "MIXING_ERRORS_"
+);
 enum_names!(mixing_name, mixing_value, v1::Mixing, "MIXING_");
-enum_names!(spread_name, spread_value, v1::LatentSpread, "LATENT_SPREAD_");
+enum_names!(
+    spread_name,
+    spread_value,
+    v1::LatentSpread,
+    "LATENT_SPREAD_"
+);
 
 /// The spec a typed message describes, unset fields from the defaults. The error names
 /// the field.
@@ -69,16 +89,25 @@ pub fn spec_from_wire(wire: &v1::ExperimentSpec) -> Result<ExperimentSpec, Strin
         .transpose()
     };
     let named = |f: fn(i32) -> Result<String, String>, field: &str, v: Option<i32>| {
-        v.map(|v| f(v).map(Value::String).map_err(|e| format!("`{field}`: {e}")))
-            .transpose()
+        v.map(|v| {
+            f(v).map(Value::String)
+                .map_err(|e| format!("`{field}`: {e}"))
+        })
+        .transpose()
     };
     put("env", named(env_name, "env", wire.env)?);
     put("algo", named(algo_name, "algo", wire.algo)?);
     put("seed", int("seed", wire.seed)?);
     put("task_seed", int("task_seed", wire.task_seed)?);
     put("evals", int("evals", wire.evals)?);
-    put("initial_population", int("initial_population", wire.initial_population)?);
-    put("iterations_per_loop", int("iterations_per_loop", wire.iterations_per_loop)?);
+    put(
+        "initial_population",
+        int("initial_population", wire.initial_population)?,
+    );
+    put(
+        "iterations_per_loop",
+        int("iterations_per_loop", wire.iterations_per_loop)?,
+    );
     put("batch_size", int("batch_size", wire.batch_size)?);
     put("sigma", wire.sigma.map(Value::Float));
     if let Some(m) = &wire.manifold {
@@ -93,9 +122,16 @@ pub fn spec_from_wire(wire: &v1::ExperimentSpec) -> Result<ExperimentSpec, Strin
         put("sigma_theta", m.sigma_theta.map(Value::Float));
         put(
             "latent_covariance",
-            named(covariance_name, "manifold.latent_covariance", m.latent_covariance)?,
+            named(
+                covariance_name,
+                "manifold.latent_covariance",
+                m.latent_covariance,
+            )?,
         );
-        put("schedule", named(schedule_name, "manifold.schedule", m.schedule)?);
+        put(
+            "schedule",
+            named(schedule_name, "manifold.schedule", m.schedule)?,
+        );
         put("learning_rate", m.learning_rate.map(Value::Float));
         put("max_epochs", int("manifold.max_epochs", m.max_epochs)?);
         put("batch_size", int("manifold.batch_size", m.batch_size)?);
@@ -172,7 +208,10 @@ pub fn resolved_to_wire(spec: &ExperimentSpec) -> v1::ExperimentSpec {
         m.stop_window = Some(settings.train.window as u64);
         m.stop_slope = Some(settings.train.stop_slope);
         let mixing = toml::Value::try_from(settings.mixing).ok();
-        m.mixing = mixing.as_ref().and_then(|v| v.as_str()).and_then(mixing_value);
+        m.mixing = mixing
+            .as_ref()
+            .and_then(|v| v.as_str())
+            .and_then(mixing_value);
     }
     wire
 }
@@ -210,7 +249,12 @@ mod tests {
         };
         assert_eq!(
             spec_from_wire(&wire),
-            Ok(ExperimentSpec::paper(EnvKind::BipedalKicker, Algo::Poms, 3000, 0))
+            Ok(ExperimentSpec::paper(
+                EnvKind::BipedalKicker,
+                Algo::Poms,
+                3000,
+                0
+            ))
         );
         assert_eq!(
             spec_from_wire(&v1::ExperimentSpec::default()),
@@ -221,7 +265,10 @@ mod tests {
             ..Default::default()
         };
         let problem = spec_from_wire(&bad).expect_err("refused");
-        assert!(problem.starts_with("`algo`: 99 is not a value"), "{problem}");
+        assert!(
+            problem.starts_with("`algo`: 99 is not a value"),
+            "{problem}"
+        );
         let unspecified = v1::ExperimentSpec {
             env: Some(0),
             ..Default::default()
@@ -231,7 +278,11 @@ mod tests {
             evals: Some(u64::MAX),
             ..Default::default()
         };
-        assert!(spec_from_wire(&huge).expect_err("refused").contains("`evals`"));
+        assert!(
+            spec_from_wire(&huge)
+                .expect_err("refused")
+                .contains("`evals`")
+        );
     }
 
     #[test]
@@ -243,7 +294,11 @@ mod tests {
                 let manifold = resolved.manifold.as_ref().expect("manifold");
                 assert!(manifold.latent_size.is_some() && manifold.mixing.is_some());
                 let back = spec_from_wire(&resolved).expect("parses");
-                assert_eq!(back.manifold_settings(), spec.manifold_settings(), "{env} {algo}");
+                assert_eq!(
+                    back.manifold_settings(),
+                    spec.manifold_settings(),
+                    "{env} {algo}"
+                );
             }
         }
     }
