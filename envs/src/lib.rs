@@ -21,6 +21,7 @@ pub mod golden;
 pub mod panda;
 pub mod policy;
 mod rollout;
+pub mod scene;
 mod spec;
 pub mod striker2d;
 mod task;
@@ -28,6 +29,6 @@ pub mod wall_contacts;
 
 pub use executor::evaluate_batch;
 pub use policy::{Policy, PolicyShape};
-pub use rollout::{Evaluation, Status, rollout, rollout_traced};
+pub use rollout::{Evaluation, Status, rollout, rollout_scene, rollout_traced};
 pub use spec::{DescriptorAxis, EnvKind, EnvSpec, UnknownEnv};
 pub use task::{StepOutcome, Task};

@@ -3,7 +3,9 @@
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use crate::policy::Policy;
+use crate::scene::SceneTrace;
 use crate::spec::EnvSpec;
+use crate::task::Task;
 
 /// How an evaluation ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -50,15 +52,35 @@ pub fn rollout(env: &EnvSpec, params: &[f32], seed: u64) -> Evaluation {
 /// after reset and after every step, for renders.
 pub fn rollout_traced(env: &EnvSpec, params: &[f32], seed: u64) -> (Evaluation, Vec<Vec<f32>>) {
     let mut trace = Vec::new();
-    let evaluation = run_episode(env, params, seed, |points| trace.push(points));
+    let evaluation = run_episode(env, params, seed, |task| trace.push(task.trace_points()));
     (evaluation, trace)
 }
 
+/// As [`rollout`], and also returns the env's bodies (read after reset) and every body's
+/// pose after reset and after every step (see [`crate::scene`]), for 3D scenes and
+/// pictures. Reading the scene does not touch the simulation: the evaluation is the one
+/// [`rollout`] returns.
+pub fn rollout_scene(env: &EnvSpec, params: &[f32], seed: u64) -> (Evaluation, Option<SceneTrace>) {
+    let mut trace: Option<SceneTrace> = None;
+    let evaluation = run_episode(env, params, seed, |task| {
+        let trace = trace.get_or_insert_with(|| SceneTrace {
+            scene: task.scene(),
+            frames: Vec::new(),
+        });
+        let mut poses = Vec::with_capacity(trace.scene.bodies.len());
+        task.poses(&mut poses);
+        trace.frames.push(poses);
+    });
+    (evaluation, trace)
+}
+
+/// Runs one episode; `on_state` sees the task after reset and after every step (only to
+/// read it: it gets a shared reference).
 fn run_episode(
     env: &EnvSpec,
     params: &[f32],
     seed: u64,
-    mut on_state: impl FnMut(Vec<f32>),
+    mut on_state: impl FnMut(&dyn Task),
 ) -> Evaluation {
     if params.iter().any(|p| !p.is_finite()) {
         return Evaluation::failed(Status::InvalidInput, 0);
@@ -73,7 +95,7 @@ fn run_episode(
         let mut task = env.start(seed);
         let mut observation = vec![0.0f32; env.obs_dim];
         let mut action = vec![0.0f32; env.action_dim];
-        on_state(task.trace_points());
+        on_state(&*task);
         while steps < env.max_steps {
             task.observe(&mut observation);
             if observation.iter().any(|o| !o.is_finite()) {
@@ -85,7 +107,7 @@ fn run_episode(
             }
             let step = task.step(&action);
             steps += 1;
-            on_state(task.trace_points());
+            on_state(&*task);
             match step {
                 crate::StepOutcome::Running => {}
                 crate::StepOutcome::Done => break,

@@ -7,6 +7,8 @@
 
 use rapier2d::prelude::*;
 
+use crate::scene::planar::{self, Shown};
+use crate::scene::{Pose, Role, Scene, View};
 use crate::spec::{DescriptorAxis, EnvKind, EnvSpec};
 use crate::task::{StepOutcome, Task};
 use crate::wall_contacts::{CLASS_COUNT, WallContacts};
@@ -94,6 +96,8 @@ fn to_normalised(p: Vector) -> (f32, f32) {
 /// One 2D-Striker episode.
 pub struct Striker2d {
     world: PhysicsWorld,
+    /// The fixed body holding the walls (for scenes).
+    table: RigidBodyHandle,
     striker: RigidBodyHandle,
     puck: RigidBodyHandle,
     puck_collider: ColliderHandle,
@@ -166,6 +170,7 @@ impl Striker2d {
         );
         Self {
             world,
+            table,
             striker,
             puck,
             puck_collider,
@@ -174,6 +179,16 @@ impl Striker2d {
             steps: 0,
             puck_moved: false,
         }
+    }
+
+    /// How the bodies are shown in scenes: the table seen from above, walls 6 units tall,
+    /// the striker and puck standing on it.
+    fn shown(&self) -> [Shown; 3] {
+        [
+            Shown::new(self.table, "walls", Role::Arena).depth(6.0, 3.0),
+            Shown::new(self.striker, "striker", Role::Robot).depth(3.0, 1.5),
+            Shown::new(self.puck, "puck", Role::Object).depth(2.0, 1.0),
+        ]
     }
 
     fn puck_speed_normalised(&self) -> f32 {
@@ -259,5 +274,24 @@ impl Task for Striker2d {
         let (sx, sy) = to_normalised(self.world.bodies[self.striker].translation());
         let (px, py) = to_normalised(self.world.bodies[self.puck].translation());
         vec![sx, sy, px, py]
+    }
+
+    fn scene(&self) -> Scene {
+        let outer = f64::from(ARENA_HALF + 2.0 * WALL_HALF_THICKNESS);
+        let mut scene = planar::scene(
+            &self.world,
+            View::Top,
+            STEP_SECONDS,
+            &self.shown(),
+            Some([[-outer, -outer], [outer, outer]]),
+        );
+        // Traces are in the normalised frame of `to_normalised`.
+        scene.trace_scale = 1.0 / f64::from(SCALE);
+        scene.trace_offset = [0.0, 0.5];
+        scene
+    }
+
+    fn poses(&self, out: &mut Vec<Pose>) {
+        planar::poses(&self.world, View::Top, &self.shown(), out);
     }
 }

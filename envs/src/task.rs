@@ -24,4 +24,9 @@ pub trait Task {
     /// A short summary of the state for traces and renders: the positions of the
     /// environment's main bodies, flattened as `[x0, y0, x1, y1, ...]` in world units.
     fn trace_points(&self) -> Vec<f32>;
+    /// Every body of the episode with its shape, for 3D scenes and pictures (read after
+    /// reset; see [`crate::scene`]).
+    fn scene(&self) -> crate::scene::Scene;
+    /// Appends the current pose of every body of [`Task::scene`], in its order.
+    fn poses(&self, out: &mut Vec<crate::scene::Pose>);
 }

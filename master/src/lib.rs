@@ -17,6 +17,7 @@
 //! - [`log`]: the MCAP experiment log (`log.mcap`) and `replay`.
 //! - [`checkpoint`]: the search state at loop boundaries, for `run --resume` and a
 //!   restarted `serve`.
+//! - [`scene`]: one rollout as a Foxglove 3D scene (MCAP) and as pictures (`render`).
 
 pub mod archive;
 pub mod checkpoint;
@@ -32,4 +33,5 @@ pub mod presets;
 pub mod report;
 pub mod results;
 pub mod rng;
+pub mod scene;
 pub mod service;

@@ -299,6 +299,28 @@ static TABLE: &[Entry] = &[
         )]),
     },
     Entry {
+        doc: "poms-master render --run results/quickstart --cell 7391 --frames 6",
+        how: How::Run(&[wait(
+            &[("--cell 7391", "--cell {cell}")],
+            &[
+                Stdout("wrote results/quickstart/filmstrip-cell-{cell}.png"),
+                Png("results/quickstart/filmstrip-cell-{cell}.png"),
+            ],
+        )]),
+    },
+    Entry {
+        doc: "poms-master render --run results/quickstart --cell 7391 --scene elite.mcap",
+        // What the file holds is checked message by message in
+        // master/tests/foxglove_scene.rs; here, that the command writes one.
+        how: How::Run(&[wait(
+            &[("--cell 7391", "--cell {cell}")],
+            &[
+                Stdout("wrote elite.mcap (Foxglove scene"),
+                Check(scene_is_a_foxglove_mcap),
+            ],
+        )]),
+    },
+    Entry {
         doc: "poms-master render --env bipedal-walker --params policy.f32 --out walker.png",
         // policy.f32: one Bipedal-Walker policy (2052 f32), which the reader brings.
         how: How::Run(
@@ -1146,6 +1168,23 @@ fn check(ctx: &Ctx, expect: &Expect, stdout: &str) -> Result<(), String> {
 
 // -------------------------------------------------------------------------------------
 // What the reader brings, and the checks of single entries
+
+/// `elite.mcap` is an MCAP file registering Foxglove's scene schema.
+fn scene_is_a_foxglove_mcap(ctx: &Ctx, _: &str) -> Result<(), String> {
+    let path = ctx.dir.join("elite.mcap");
+    let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if !bytes.starts_with(b"\x89MCAP0\r\n") {
+        return Err(format!("{} is not an MCAP file", path.display()));
+    }
+    let name = b"foxglove.SceneUpdate";
+    if !bytes.windows(name.len()).any(|w| w == name) {
+        return Err(format!(
+            "{} registers no foxglove.SceneUpdate schema",
+            path.display()
+        ));
+    }
+    Ok(())
+}
 
 /// One Bipedal-Walker policy (2052 parameters, README's table) of values in [-1, 1).
 fn write_walker_policy(dir: &Path) {

@@ -13,7 +13,9 @@ use rapier2d::prelude::*;
 
 use super::terrain::Terrain;
 use super::walker_body::{WALKER_OBS, WalkerBody, groups};
-use super::{MAX_STEPS, SCALE, TERRAIN_HEIGHT, TERRAIN_STEP};
+use super::{FPS, MAX_STEPS, SCALE, TERRAIN_HEIGHT, TERRAIN_STEP};
+use crate::scene::planar::{self, Shown};
+use crate::scene::{Pose, Role, Scene, View};
 use crate::spec::{DescriptorAxis, EnvKind, EnvSpec};
 use crate::task::{StepOutcome, Task};
 
@@ -182,5 +184,20 @@ impl Task for BipedalKicker {
         let ball = self.world.bodies[self.ball].translation();
         points.extend([ball.x, ball.y]);
         points
+    }
+
+    fn scene(&self) -> Scene {
+        planar::scene(&self.world, View::Side, 1.0 / FPS, &self.shown(), None)
+    }
+
+    fn poses(&self, out: &mut Vec<Pose>) {
+        planar::poses(&self.world, View::Side, &self.shown(), out);
+    }
+}
+
+impl BipedalKicker {
+    fn shown(&self) -> Vec<Shown> {
+        let ball = Shown::new(self.ball, "ball", Role::Object);
+        super::shown_bodies(&self.world, self.ground, &self.body, Some(ball))
     }
 }

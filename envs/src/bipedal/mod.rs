@@ -58,6 +58,25 @@ pub const TERRAIN_HEIGHT: f32 = 400.0 / SCALE / 4.0;
 /// x of the last terrain vertex, world units.
 pub const TERRAIN_END: f32 = (TERRAIN_LENGTH - 1) as f32 * TERRAIN_STEP;
 
+/// The bodies of a bipedal scene: the ground (when its collider has a body), the walker
+/// and `extra` (the kicker's ball).
+fn shown_bodies(
+    world: &rapier2d::prelude::PhysicsWorld,
+    ground: rapier2d::prelude::ColliderHandle,
+    walker: &walker_body::WalkerBody,
+    extra: Option<crate::scene::planar::Shown>,
+) -> Vec<crate::scene::planar::Shown> {
+    use crate::scene::{Role, planar::Shown};
+    let terrain = world.colliders[ground]
+        .parent()
+        .map(|body| Shown::new(body, "terrain", Role::Arena).depth(2.0, 0.0));
+    terrain
+        .into_iter()
+        .chain(walker.shown())
+        .chain(extra)
+        .collect()
+}
+
 /// The sign of `v` as numpy has it: 0 for 0 (Rust's `signum` gives ±1).
 fn sign(v: f32) -> f32 {
     if v > 0.0 {

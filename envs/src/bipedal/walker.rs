@@ -16,7 +16,9 @@ use rapier2d::prelude::*;
 
 use super::terrain::Terrain;
 use super::walker_body::{WALKER_OBS, WalkerBody};
-use super::{MAX_STEPS, TERRAIN_END, TERRAIN_STEP};
+use super::{FPS, MAX_STEPS, TERRAIN_END, TERRAIN_STEP};
+use crate::scene::planar;
+use crate::scene::{Pose, Scene, View};
 use crate::spec::{DescriptorAxis, EnvKind, EnvSpec};
 use crate::task::{StepOutcome, Task};
 
@@ -174,5 +176,20 @@ impl Task for BipedalWalker {
         let mut points = Vec::with_capacity(10);
         self.body.trace_points(&self.world, &mut points);
         points
+    }
+
+    fn scene(&self) -> Scene {
+        planar::scene(
+            &self.world,
+            View::Side,
+            1.0 / FPS,
+            &super::shown_bodies(&self.world, self.ground, &self.body, None),
+            None,
+        )
+    }
+
+    fn poses(&self, out: &mut Vec<Pose>) {
+        let shown = super::shown_bodies(&self.world, self.ground, &self.body, None);
+        planar::poses(&self.world, View::Side, &shown, out);
     }
 }

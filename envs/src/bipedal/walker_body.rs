@@ -6,6 +6,8 @@ use rapier2d::prelude::*;
 
 use super::lidar::{LIDAR_RAYS, Lidar};
 use super::{FPS, SCALE, sign};
+use crate::scene::Role;
+use crate::scene::planar::Shown;
 
 /// Hull outline in gym pixels (divide by [`SCALE`]), counter-clockwise from the rear top.
 const HULL_POLY: [(f32, f32); 5] = [
@@ -299,6 +301,21 @@ impl WalkerBody {
         );
         out[24] = position.x;
         out[25] = position.y;
+    }
+
+    /// How the walker's bodies are shown in scenes (hull, then the links in trace order).
+    /// The simulation is planar, so the legs overlap; they are drawn a little apart across
+    /// the plane (leg 0 behind the hull's middle, leg 1 in front) so both can be seen.
+    pub(crate) fn shown(&self) -> [Shown; 5] {
+        const LEG_DEPTH: f32 = 0.2;
+        const LEG_OFFSET: f32 = 0.2;
+        [
+            Shown::new(self.hull, "hull", Role::Robot).depth(0.5, 0.0),
+            Shown::new(self.links[0], "upper leg 0", Role::Robot).depth(LEG_DEPTH, LEG_OFFSET),
+            Shown::new(self.links[1], "lower leg 0", Role::Robot).depth(LEG_DEPTH, LEG_OFFSET),
+            Shown::new(self.links[2], "upper leg 1", Role::Robot).depth(LEG_DEPTH, -LEG_OFFSET),
+            Shown::new(self.links[3], "lower leg 1", Role::Robot).depth(LEG_DEPTH, -LEG_OFFSET),
+        ]
     }
 
     /// Hull and link centres, flattened `[x, y, ...]`.

@@ -78,6 +78,8 @@ fn x_to_z() -> Rotation {
 /// The arm inside a [`PhysicsWorld`].
 #[derive(Debug, Clone)]
 pub struct Arm {
+    /// The fixed base body (its capsule stands on the table up to joint 1).
+    pub base: RigidBodyHandle,
     /// Link bodies, DH frames 1..=7.
     pub links: [RigidBodyHandle; JOINTS],
     /// The paddle collider (on link 7).
@@ -164,6 +166,7 @@ impl Arm {
             Some(parent),
         );
         let mut arm = Self {
+            base,
             links,
             paddle,
             dt: world.integration_parameters.dt,

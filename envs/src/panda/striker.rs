@@ -26,6 +26,8 @@ use rapier3d::prelude::*;
 
 use super::arm::{Arm, BALL_GROUP, SCENERY_GROUP};
 use super::kinematics::{self, JOINTS, VELOCITY_LIMIT};
+use crate::scene::spatial::{self, Shown};
+use crate::scene::{Pose, Role, Scene, View};
 use crate::spec::{DescriptorAxis, EnvKind, EnvSpec};
 use crate::task::{StepOutcome, Task};
 use crate::wall_contacts::{CLASS_COUNT, WallContacts};
@@ -100,6 +102,8 @@ pub fn spec() -> EnvSpec {
 /// One Panda-Striker episode.
 pub struct PandaStriker {
     world: PhysicsWorld,
+    /// The fixed body holding the table top and the tray's walls (for scenes).
+    table: RigidBodyHandle,
     arm: Arm,
     ball: RigidBodyHandle,
     ball_collider: ColliderHandle,
@@ -192,6 +196,7 @@ impl PandaStriker {
         );
         Self {
             world,
+            table,
             arm,
             ball,
             ball_collider,
@@ -222,6 +227,26 @@ impl PandaStriker {
     pub fn step_joint_velocities(&mut self, velocity: &[f32; JOINTS]) {
         self.arm.command(&mut self.world, velocity);
         self.world.step();
+    }
+
+    /// How the bodies are shown in scenes: the table (with the tray), the arm's base and
+    /// links (the paddle is on link 7), the ball.
+    fn shown(&self) -> Vec<Shown> {
+        const LINKS: [&str; JOINTS] = [
+            "link 1", "link 2", "link 3", "link 4", "link 5", "link 6", "link 7",
+        ];
+        let shown = |handle, name, role| Shown { handle, name, role };
+        std::iter::once(shown(self.table, "table", Role::Arena))
+            .chain(std::iter::once(shown(self.arm.base, "base", Role::Robot)))
+            .chain(
+                self.arm
+                    .links
+                    .iter()
+                    .zip(LINKS)
+                    .map(|(link, name)| shown(*link, name, Role::Robot)),
+            )
+            .chain(std::iter::once(shown(self.ball, "ball", Role::Object)))
+            .collect()
     }
 
     fn record_wall_contacts(&mut self) {
@@ -305,5 +330,25 @@ impl Task for PandaStriker {
         let ee = self.arm.flange_pose(&self.world).translation;
         let p = self.world.bodies[self.ball].translation();
         vec![ee.x, ee.y, p.x, p.y]
+    }
+
+    fn scene(&self) -> Scene {
+        // The tray's outer faces: a picture shows the whole tray, not the whole table.
+        let t = f64::from(2.0 * WALL_HALF_THICKNESS);
+        let r = f64::from(BALL_RADIUS);
+        let (x0, x1) = (f64::from(X_RANGE.0), f64::from(X_RANGE.1));
+        let (y0, y1) = (f64::from(Y_RANGE.0), f64::from(Y_RANGE.1));
+        let focus = [[x0 - r - t, y0 - r - t], [x1 + r + t, y1 + r + t]];
+        spatial::scene(
+            &self.world,
+            View::Top,
+            STEP_SECONDS,
+            &self.shown(),
+            Some(focus),
+        )
+    }
+
+    fn poses(&self, out: &mut Vec<Pose>) {
+        spatial::poses(&self.world, &self.shown(), out);
     }
 }

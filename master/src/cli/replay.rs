@@ -24,6 +24,10 @@ pub struct ReplayArgs {
     /// OUT/render-cell-CELL.png (as `poms-master render` does).
     #[arg(long, requires = "cells")]
     render: bool,
+    /// Also write each --cell elite's rollout, from the rebuilt archive, as a Foxglove 3D
+    /// scene OUT/scene-cell-CELL.mcap (as `poms-master render --scene` does).
+    #[arg(long, requires = "cells")]
+    scene: bool,
     /// Threads for re-running elites (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -38,9 +42,17 @@ pub fn replay(args: ReplayArgs) -> anyhow::Result<()> {
     };
     let report = replay_log(&args.log, &options)?;
     println!("{report}");
-    if args.render {
+    if args.render || args.scene {
         for cell in &args.cells {
-            super::render::render_elite(&report.out, *cell)?;
+            let outputs = super::render::Outputs {
+                picture: args
+                    .render
+                    .then(|| (report.out.join(format!("render-cell-{cell}.png")), None)),
+                scene: args
+                    .scene
+                    .then(|| report.out.join(format!("scene-cell-{cell}.mcap"))),
+            };
+            super::render::render_elite(&report.out, *cell, &outputs)?;
         }
     }
     if report.passed() {

@@ -1,23 +1,29 @@
-//! One rollout drawn as the paths of its tracked bodies (`poms-master render`).
+//! One rollout drawn as the paths of its tracked bodies over the arena (`poms-master
+//! render`).
 
 use std::path::Path;
 
 use plotters::prelude::*;
+use poms_envs::scene::SceneTrace;
 
 use super::ReportError;
 use super::plots::{PALETTE, register_font};
+use crate::scene::picture::{self, Bodies};
 
 /// Pixel size of a trajectory figure.
 pub const TRAJECTORY_SIZE: (u32, u32) = (900, 700);
 
 /// Draws the `(x, y)` path of every tracked point of `trace` (one entry per state, each
 /// `[x0, y0, x1, y1, ...]`), labelled with `labels`, into the PNG at `path`. Start states
-/// are circles, end states crosses, so direction reads at a glance.
+/// are circles, end states crosses, so direction reads at a glance. With `scene` (the same
+/// rollout's bodies), the paths are drawn over the arena (walls, terrain, table) and the
+/// bodies as they stand at the start (faint) and at the end.
 pub fn trajectory_figure(
     path: &Path,
     title: &str,
     trace: &[Vec<f32>],
     labels: &[&str],
+    scene: Option<&SceneTrace>,
 ) -> Result<(), ReportError> {
     register_font()?;
     let points = trace.first().map_or(0, |s| s.len() / 2);
@@ -32,25 +38,32 @@ pub fn trajectory_figure(
             "the rollout diverged: positions are not finite".into(),
         ));
     }
-    let (mut x_min, mut x_max, mut y_min, mut y_max) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for state in trace {
-        for xy in state.chunks_exact(2) {
-            x_min = x_min.min(f64::from(xy[0]));
-            x_max = x_max.max(f64::from(xy[0]));
-            y_min = y_min.min(f64::from(xy[1]));
-            y_max = y_max.max(f64::from(xy[1]));
-        }
-    }
-    // Equal scales on both axes, with a margin, so shapes are not distorted.
-    let span = (x_max - x_min).max(y_max - y_min).max(1e-3) * 1.1;
-    let (cx, cy) = ((x_min + x_max) / 2.0, (y_min + y_max) / 2.0);
-    let x_range = (cx - span / 2.0)..(cx + span / 2.0);
-    let y_range = (cy - span * 0.39)..(cy + span * 0.39);
-    let y_range = if y_max - y_min > span * 0.78 {
-        (cy - span / 2.0)..(cy + span / 2.0)
-    } else {
-        y_range
+    let path_points = trace
+        .iter()
+        .flat_map(|state| state.chunks_exact(2))
+        .map(|xy| (f64::from(xy[0]), f64::from(xy[1])));
+    // The arena, and the bodies at the first and last state.
+    let (arena, start, end) =
+        match scene.and_then(|s| Some((s, s.frames.first()?, s.frames.last()?))) {
+            Some((s, first, last)) => (
+                picture::silhouettes(&s.scene, first, Bodies::Fixed),
+                picture::silhouettes(&s.scene, first, Bodies::Moving),
+                picture::silhouettes(&s.scene, last, Bodies::Moving),
+            ),
+            None => Default::default(),
+        };
+    let Some(mut bounds) = picture::extent(start.iter().chain(&end), path_points) else {
+        return Err(ReportError::Plot(
+            "the rollout recorded no positions".into(),
+        ));
     };
+    if let Some(focus) = scene.and_then(|s| picture::focus_in_trace_units(&s.scene)) {
+        bounds = picture::union(bounds, focus);
+    }
+    // Equal scales on both axes, with a margin, so shapes are not distorted (the plotting
+    // area is the figure less its caption, margins and label areas).
+    let (w, h) = TRAJECTORY_SIZE;
+    let (x_range, y_range) = picture::equal_ranges(bounds, 0.05, (w - 32 - 56, h - 32 - 40 - 24));
     let root = BitMapBackend::new(path, TRAJECTORY_SIZE).into_drawing_area();
     root.fill(&WHITE)
         .map_err(|e| ReportError::Plot(e.to_string()))?;
@@ -68,6 +81,9 @@ pub fn trajectory_figure(
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| ReportError::Plot(e.to_string()))?;
+    picture::draw(&mut chart, &arena, 1.0)?;
+    picture::draw(&mut chart, &start, 0.3)?;
+    picture::draw(&mut chart, &end, 0.75)?;
     for point in 0..points {
         let colour = PALETTE[point % PALETTE.len()];
         let path_of = trace.iter().filter_map(|s| {
