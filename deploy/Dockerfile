@@ -33,6 +33,8 @@ COPY envs envs
 COPY master master
 COPY worker worker
 COPY tests tests
+# The presets `run --preset` embeds (include_str! in master/src/presets.rs).
+COPY deploy/experiments deploy/experiments
 # COPY keeps the build context's mtimes, which can be older than the dummy build above:
 # touch our sources so cargo rebuilds our crates (and only them).
 RUN set -eux; \

@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Offline checks of the deployment files (no container engine or cluster needed):
-#   1. docker-compose.yml: `docker compose config` (or Debian's `docker-compose config`);
+#   1. docker-compose.yml: `docker compose config` (or Debian's `docker-compose config`),
+#      alone and with the host-networking override docker-compose.hostnet.yml;
 #   2. deploy/k8s/*.yaml: kubernetes-validate --strict against the schemas it bundles, for
 #      the oldest and the newest Kubernetes we claim (native gRPC probes are GA in 1.27);
 #      and the `kubectl kustomize` rendering too, when kubectl is installed;
 #   3. deploy/Dockerfile's dependency layer: the dummy sources deploy/dummy-sources.sh
-#      makes from the manifests alone satisfy `cargo metadata --locked`.
+#      makes from the manifests alone satisfy `cargo metadata --locked`;
+#   4. every file the crates' sources name in include_str!/include_bytes! (the presets in
+#      deploy/experiments/, say) is copied into the build stage and not .dockerignore'd.
 # Installs its tools when missing (idempotent; POMS_VALIDATE_INSTALL=0 skips that):
 # Debian's docker-compose and PyPI's kubernetes-validate.
 set -euo pipefail
@@ -65,6 +68,9 @@ fi
 "${compose[@]}" -f docker-compose.yml config --quiet
 echo "services: $("${compose[@]}" -f docker-compose.yml config --services | tr '\n' ' ')"
 echo "docker-compose.yml: valid"
+# The host-networking override deploy/e2e.sh uses, merged onto it.
+"${compose[@]}" -f docker-compose.yml -f docker-compose.hostnet.yml config --quiet
+echo "docker-compose.yml + docker-compose.hostnet.yml: valid"
 
 # --- 2. Kubernetes manifests ----------------------------------------------------------------
 mapfile -t manifests < <(find deploy/k8s -maxdepth 1 -name '*.yaml' ! -name kustomization.yaml | sort)
@@ -96,5 +102,57 @@ done
 sh deploy/dummy-sources.sh "$workspace"
 (cd "$workspace" && cargo metadata --locked --format-version 1 >/dev/null)
 echo "dummy workspace ($members): cargo metadata --locked ok"
+
+# --- 4. what the sources include from outside their crate is in the image's build -------------
+step "deploy/Dockerfile: every file an include_str!/include_bytes! names is copied into the build"
+python3 - <<'PY'
+import fnmatch, os, re, sys
+
+# Sources of the build stages' COPY lines (not COPY --from): files or whole folders.
+copied = []
+for line in open("deploy/Dockerfile"):
+    fields = line.split()
+    if len(fields) >= 3 and fields[0] == "COPY" and not fields[1].startswith("--"):
+        copied += [os.path.normpath(f) for f in fields[1:-1]]
+patterns = [l.strip() for l in open(".dockerignore") if l.strip() and not l.startswith("#")]
+
+def ignored(path):
+    # Docker's rules, as far as this file uses them: a pattern matches a path or one of its
+    # parents; `*` stays within one path component; `**/` matches any number of them.
+    parts = path.split("/")
+    for n in range(1, len(parts) + 1):
+        prefix = parts[:n]
+        for pattern in patterns:
+            pp = pattern.split("/")
+            if pp[0] == "**":
+                tail = pp[1:]
+                if any(len(prefix[i:]) == len(tail) and all(fnmatch.fnmatchcase(a, b) for a, b in zip(prefix[i:], tail))
+                       for i in range(len(prefix))):
+                    return pattern
+            elif len(pp) == len(prefix) and all(fnmatch.fnmatchcase(a, b) for a, b in zip(prefix, pp)):
+                return pattern
+    return None
+
+include = re.compile(r'include_(?:str|bytes)!\(\s*"([^"]+)"\s*\)')
+problems, count = [], 0
+for crate in ("proto", "envs", "master", "worker"):
+    for folder, _, files in os.walk(crate):
+        for name in files:
+            if not name.endswith(".rs"):
+                continue
+            source = os.path.join(folder, name)
+            for target in include.findall(open(source, encoding="utf-8").read()):
+                count += 1
+                path = os.path.normpath(os.path.join(folder, target))
+                if not any(path == c or path.startswith(c + "/") for c in copied):
+                    problems.append(f"{source}: {target} ({path}) is not under any COPY of deploy/Dockerfile")
+                elif ignored(path):
+                    problems.append(f"{source}: {target} ({path}) is excluded by .dockerignore ({ignored(path)})")
+for problem in problems:
+    print(problem, file=sys.stderr)
+if problems:
+    sys.exit(1)
+print(f"{count} included files, all copied into the build stage")
+PY
 
 step "deployment files: all checks passed"

@@ -531,6 +531,16 @@ static TABLE: &[Entry] = &[
     },
     // ---- docs/deployment.md: docker-compose --------------------------------------------
     Entry {
+        doc: "bash deploy/e2e.sh",
+        how: How::Covered {
+            by: &["deploy/e2e.sh", "deploy/validate.sh"],
+            why: "needs a Docker engine and root, and a cold image build alone takes ~22 min on \
+                  2 cores, so it is run by hand (docs/deployment.md has what it printed); \
+                  validate.sh checks the files it uses offline in CI",
+            check: Some(compose_has_master_and_worker),
+        },
+    },
+    Entry {
         doc: "docker compose build",
         how: How::Covered {
             by: OFFLINE_CHECKS,
