@@ -31,11 +31,11 @@ pub struct GoldenRollout {
     pub descriptor_bits: Vec<u32>,
 }
 
-/// The golden policy of `env`: U(-1, 1) parameters from a fixed LCG stream. Salt 9 is
-/// the stream whose 2D-Striker policy strikes the puck (the env tests' golden).
-pub fn golden_params(env: EnvKind) -> Vec<f32> {
-    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ 9;
-    (0..env.spec().param_count())
+/// `n` U(-1, 1) values from a fixed linear congruential generator picked by `salt` (no
+/// dependency on rand's streams, so golden parameters never move with a dependency).
+pub fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
+    (0..n)
         .map(|_| {
             state = state
                 .wrapping_mul(6_364_136_223_846_793_005)
@@ -43,6 +43,12 @@ pub fn golden_params(env: EnvKind) -> Vec<f32> {
             ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
         })
         .collect()
+}
+
+/// The golden policy of `env`: [`lcg_params`] with salt 9, the stream whose 2D-Striker
+/// policy strikes the puck (the env tests' golden).
+pub fn golden_params(env: EnvKind) -> Vec<f32> {
+    lcg_params(env.spec().param_count(), 9)
 }
 
 /// Runs the golden rollout of every environment ([`EnvKind::ALL`] order).

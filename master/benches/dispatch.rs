@@ -32,17 +32,15 @@ async fn noop_worker(url: String, name: String) {
     };
     let (tx, rx) = mpsc::channel(1024);
     let _ = tx
-        .send(message(worker_message::Kind::Hello(v1::Hello {
-            worker_id: name,
-            threads: 1,
-            version: env!("CARGO_PKG_VERSION").to_owned(),
-            // The master checks these at join; a no-op worker reports the true ones.
-            golden: poms_envs::golden::golden_rollouts()
-                .iter()
-                .map(poms_proto::wire::golden_to_wire)
-                .collect(),
-            build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
-        })))
+        .send(message(worker_message::Kind::Hello(
+            poms_proto::wire::hello(
+                &name,
+                1,
+                env!("CARGO_PKG_VERSION"),
+                // The master checks these at join; a no-op worker reports the true ones.
+                &poms_envs::golden::golden_rollouts(),
+            ),
+        )))
         .await;
     let _ = tx
         .send(message(worker_message::Kind::Credit(v1::Credit {

@@ -204,6 +204,19 @@ pub fn check_batch(batch: &v1::EvaluationBatch) -> Result<EnvSpec, MalformedBatc
     Ok(env)
 }
 
+/// The `Hello` a worker named `worker_id` opens its stream with: its thread count, its
+/// package version and its golden rollouts (the master refuses one that differs from its
+/// own, see `poms_envs::golden`), with this build's fingerprint.
+pub fn hello(worker_id: &str, threads: u32, version: &str, golden: &[GoldenRollout]) -> v1::Hello {
+    v1::Hello {
+        worker_id: worker_id.to_owned(),
+        threads,
+        version: version.to_owned(),
+        golden: golden.iter().map(golden_to_wire).collect(),
+        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
+    }
+}
+
 /// The wire form of a golden rollout.
 pub fn golden_to_wire(golden: &GoldenRollout) -> v1::GoldenRollout {
     v1::GoldenRollout {

@@ -27,17 +27,13 @@ fn kind(kind: worker_message::Kind) -> v1::WorkerMessage {
 }
 
 fn hello(name: &str, threads: u32, version: &str) -> v1::WorkerMessage {
-    kind(worker_message::Kind::Hello(v1::Hello {
-        worker_id: name.to_owned(),
+    // Honest golden rollouts: this worker passes the join checks, then misbehaves.
+    kind(worker_message::Kind::Hello(poms_proto::wire::hello(
+        name,
         threads,
-        version: version.to_owned(),
-        // Honest golden rollouts: this worker passes the join checks, then misbehaves.
-        golden: poms_envs::golden::golden_rollouts()
-            .iter()
-            .map(poms_proto::wire::golden_to_wire)
-            .collect(),
-        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
-    }))
+        version,
+        &poms_envs::golden::golden_rollouts(),
+    )))
 }
 
 fn credit(batches: u32) -> v1::WorkerMessage {

@@ -25,16 +25,12 @@ fn kind(kind: worker_message::Kind) -> v1::WorkerMessage {
 }
 
 fn hello(name: &str) -> v1::WorkerMessage {
-    kind(worker_message::Kind::Hello(v1::Hello {
-        worker_id: name.to_owned(),
-        threads: 1,
-        version: env!("CARGO_PKG_VERSION").to_owned(),
-        golden: poms_envs::golden::golden_rollouts()
-            .iter()
-            .map(poms_proto::wire::golden_to_wire)
-            .collect(),
-        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
-    }))
+    kind(worker_message::Kind::Hello(poms_proto::wire::hello(
+        name,
+        1,
+        env!("CARGO_PKG_VERSION"),
+        &poms_envs::golden::golden_rollouts(),
+    )))
 }
 
 /// The batch's real rollouts, or (when `lie`) the same with every descriptor's second

@@ -157,17 +157,12 @@ async fn session(
     stats: &Arc<Mutex<WorkerStats>>,
 ) -> Result<SessionEnd, WorkerError> {
     let (outbox, outbox_rx) = mpsc::channel::<v1::WorkerMessage>(64);
-    let hello = v1::Hello {
-        worker_id: config.worker_id.clone(),
-        threads: u32::try_from(config.threads).unwrap_or(u32::MAX),
-        version: env!("CARGO_PKG_VERSION").to_owned(),
-        golden: config
-            .golden
-            .iter()
-            .map(poms_proto::wire::golden_to_wire)
-            .collect(),
-        build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
-    };
+    let hello = poms_proto::wire::hello(
+        &config.worker_id,
+        u32::try_from(config.threads).unwrap_or(u32::MAX),
+        env!("CARGO_PKG_VERSION"),
+        &config.golden,
+    );
     // The channel was just made with room for 64 messages: these two cannot fail.
     let _ = outbox.try_send(send_kind(worker_message::Kind::Hello(hello)));
     let _ = outbox.try_send(send_kind(worker_message::Kind::Credit(v1::Credit {

@@ -5,19 +5,8 @@ use std::collections::BTreeSet;
 
 use poms_envs::{EnvKind, Status, rollout};
 
-/// U(-1, 1) from a fixed linear congruential generator (no dependency on rand's streams),
-/// so golden parameters never move when a dependency changes.
-pub fn lcg_params(n: usize, salt: u64) -> Vec<f32> {
-    let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ salt;
-    (0..n)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
+/// U(-1, 1) from the fixed generator of the golden rollouts (see `poms_envs::golden`).
+pub use poms_envs::golden::lcg_params;
 
 /// A policy of `kind` whose action is the constant `bias` (all weights zero).
 pub fn constant_action(kind: EnvKind, bias: &[f32]) -> Vec<f32> {
