@@ -176,6 +176,28 @@ make_base() {
     cp /etc/ssl/certs/ca-certificates.crt "$dir/etc/ssl/certs/ca-certificates.crt"
     rm -rf "$dir"/var/cache/apt/archives/*.deb "$dir"/var/lib/apt/lists/*
     local changes=(--change 'CMD ["bash"]')
+    if [ "$tag" = "$DEBIAN_BASE" ]; then
+        # What makes the official image "slim": no docs (copyrights kept), man pages or
+        # translations, now or from later installs, and apt keeping no caches in the layer.
+        find "$dir/usr/share/doc" -mindepth 1 ! -type d ! -name copyright -delete
+        rm -rf "$dir"/usr/share/man/* "$dir"/usr/share/locale/* "$dir"/usr/share/info/*
+        cat > "$dir/etc/dpkg/dpkg.cfg.d/docker-slim" <<'CFG'
+path-exclude /usr/share/doc/*
+path-include /usr/share/doc/*/copyright
+path-exclude /usr/share/man/*
+path-exclude /usr/share/locale/*
+path-exclude /usr/share/info/*
+CFG
+        cat > "$dir/etc/apt/apt.conf.d/docker-clean" <<'CFG'
+DPkg::Post-Invoke { "rm -f /var/cache/apt/archives/*.deb /var/cache/apt/archives/partial/*.deb /var/cache/apt/*.bin || true"; };
+APT::Update::Post-Invoke { "rm -f /var/cache/apt/archives/*.deb /var/cache/apt/archives/partial/*.deb /var/cache/apt/*.bin || true"; };
+Dir::Cache::pkgcache "";
+Dir::Cache::srcpkgcache "";
+Acquire::Languages "none";
+Acquire::GzipIndexes "true";
+CFG
+        rm -f "$dir"/var/cache/apt/*.bin
+    fi
     if [ "$tag" = "$RUST_BASE" ]; then
         # This machine's toolchain (rustc, cargo, std), without its docs and sources.
         local sysroot

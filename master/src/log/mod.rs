@@ -16,6 +16,33 @@ mod reader;
 pub mod replay;
 mod writer;
 
+/// An MCAP channel as our writers use it: its id and the sequence number of its next
+/// message (counted from 0, as readers expect per channel).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SequencedChannel {
+    pub(crate) id: u16,
+    sequence: u32,
+}
+
+impl SequencedChannel {
+    /// A channel that has sent nothing yet.
+    pub(crate) fn new(id: u16) -> Self {
+        Self { id, sequence: 0 }
+    }
+
+    /// The header of the channel's next message, logged and published at `time_ns`.
+    pub(crate) fn next_header(&mut self, time_ns: u64) -> mcap::records::MessageHeader {
+        let header = mcap::records::MessageHeader {
+            channel_id: self.id,
+            sequence: self.sequence,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        header
+    }
+}
+
 pub use reader::{
     LogContents, LogMessage, ReadEnd, read_log, read_log_file, read_spec_record, stream_log,
     stream_log_file,

@@ -16,6 +16,7 @@ use super::{LogError, topics};
 use crate::archive::{GridArchive, Insertion};
 use crate::config::ExperimentSpec;
 use crate::driver::{IterationRecord, Observer, ObserverError};
+use crate::log::SequencedChannel as Channel;
 use crate::operators::{Candidate, Origin, RefitReport};
 
 /// File name of the log inside a results folder.
@@ -26,12 +27,6 @@ pub const LOG_FILE: &str = "log.mcap";
 pub struct LogOptions {
     /// Log the parameters of every evaluation, not only of inserted policies.
     pub all_params: bool,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Channel {
-    id: u16,
-    sequence: u32,
 }
 
 /// Writes the experiment log; an [`Observer`] of the run.
@@ -186,7 +181,7 @@ impl LogWriter {
                 poms_proto::FILE_DESCRIPTOR_SET,
             )?;
             let id = writer.add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
-            Ok(Channel { id, sequence: 0 })
+            Ok(Channel::new(id))
         };
         let spec_channel = channel("ExperimentSpecRecord", topics::SPEC)?;
         let evaluations = channel("EvaluationRecord", topics::EVALUATIONS)?;
@@ -257,13 +252,7 @@ impl LogWriter {
         time_ns: u64,
         message: &impl prost::Message,
     ) -> Result<(), LogError> {
-        let header = MessageHeader {
-            channel_id: channel.id,
-            sequence: channel.sequence,
-            log_time: time_ns,
-            publish_time: time_ns,
-        };
-        channel.sequence = channel.sequence.wrapping_add(1);
+        let header = channel.next_header(time_ns);
         self.writer
             .write_to_known_channel(&header, &message.encode_to_vec())?;
         Ok(())

@@ -25,11 +25,12 @@ use foxglove::schemas::{
     Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, TriangleListPrimitive,
     Vector3,
 };
-use mcap::records::{MessageHeader, Metadata};
+use mcap::records::Metadata;
 use mcap::{Compression, WriteOptions, Writer};
 use poms_envs::scene::{self, Body, Part, SceneTrace};
 
 use super::{SceneError, role_colour};
+use crate::log::SequencedChannel as Channel;
 
 /// Channel topics of a scene file.
 pub mod topics {
@@ -206,12 +207,6 @@ fn entity(
     entity
 }
 
-/// One channel being written.
-struct Channel {
-    id: u16,
-    sequence: u32,
-}
-
 struct SceneWriter {
     writer: Writer<BufWriter<File>>,
     messages: u64,
@@ -231,7 +226,7 @@ impl SceneWriter {
             &T::get_message_encoding(),
             &BTreeMap::new(),
         )?;
-        Ok(Channel { id, sequence: 0 })
+        Ok(Channel::new(id))
     }
 
     fn write(
@@ -240,13 +235,7 @@ impl SceneWriter {
         time_ns: u64,
         message: &impl prost::Message,
     ) -> Result<(), SceneError> {
-        let header = MessageHeader {
-            channel_id: channel.id,
-            sequence: channel.sequence,
-            log_time: time_ns,
-            publish_time: time_ns,
-        };
-        channel.sequence = channel.sequence.wrapping_add(1);
+        let header = channel.next_header(time_ns);
         self.messages += 1;
         self.writer
             .write_to_known_channel(&header, &message.encode_to_vec())?;
