@@ -264,12 +264,11 @@ impl Dispatcher {
     }
 
     /// The rollback `experiment_id` must take, if one of its workers was found wrong;
-    /// taking it clears it and the experiment's record of unverified results.
+    /// taking it clears it. The other workers' marks stay: answers of theirs from before
+    /// the checkpoint the experiment goes back to are still in its archive, so if one of
+    /// them is found wrong later the experiment must go back before those too.
     pub fn take_rollback(&self, experiment_id: &str) -> Option<Rollback> {
-        let mut state = self.lock();
-        let rollback = state.rollbacks.remove(experiment_id)?;
-        state.unverified.remove(experiment_id);
-        Some(rollback)
+        self.lock().rollbacks.remove(experiment_id)
     }
 
     /// Verification work done for `experiment_id` so far.
