@@ -11,7 +11,10 @@ use std::process::Command;
 use poms_envs::scene::SceneTrace;
 use poms_envs::{EnvKind, Evaluation, Status, rollout, rollout_scene};
 use poms_master::scene::foxglove::{METADATA_NAME, WORLD_FRAME, topics, write_scene};
-use prost_reflect::{DescriptorPool, DynamicMessage, ReflectMessage, Value};
+use prost_reflect::{DynamicMessage, ReflectMessage, Value};
+
+mod common;
+use common::{Decoded, decode_with_own_schemas};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("poms-scene-test-{}-{name}", std::process::id()));
@@ -91,48 +94,6 @@ fn moving_rollout(env: EnvKind, distance: f64) -> (Vec<f32>, Evaluation, SceneTr
     panic!("none of 64 policies moves the {env} {}", object_frame(env));
 }
 
-/// One decoded message.
-struct Decoded {
-    topic: String,
-    schema: String,
-    sequence: u32,
-    log_time: u64,
-    message: DynamicMessage,
-}
-
-/// Decodes every message of the MCAP `bytes` with the file's own schemas only.
-fn decode_all(bytes: &[u8]) -> Vec<Decoded> {
-    let mut pools: HashMap<u16, DescriptorPool> = HashMap::new();
-    let mut out = Vec::new();
-    for message in mcap::MessageStream::new(bytes).expect("an MCAP file") {
-        let message = message.expect("a readable message");
-        assert_eq!(message.channel.message_encoding, "protobuf");
-        let schema = message
-            .channel
-            .schema
-            .as_ref()
-            .expect("every channel has a schema");
-        assert_eq!(schema.encoding, "protobuf");
-        let pool = pools.entry(schema.id).or_insert_with(|| {
-            DescriptorPool::decode(schema.data.as_ref())
-                .expect("the schema is a complete FileDescriptorSet")
-        });
-        let descriptor = pool
-            .get_message_by_name(&schema.name)
-            .unwrap_or_else(|| panic!("the schema's set defines {}", schema.name));
-        let decoded = DynamicMessage::decode(descriptor, message.data.as_ref())
-            .unwrap_or_else(|e| panic!("a {} message decodes: {e}", schema.name));
-        out.push(Decoded {
-            topic: message.channel.topic.clone(),
-            schema: schema.name.clone(),
-            sequence: message.sequence,
-            log_time: message.log_time,
-            message: decoded,
-        });
-    }
-    out
-}
-
 fn field<'a>(message: &'a DynamicMessage, name: &str) -> std::borrow::Cow<'a, Value> {
     message
         .get_field_by_name(name)
@@ -192,7 +153,7 @@ fn primitives(entity: &DynamicMessage) -> BTreeMap<&'static str, usize> {
 /// Checks the scene file of one rollout against the rollout; returns the decoded messages.
 fn check_scene(env: EnvKind, path: &Path, trace: &SceneTrace, evaluation: &Evaluation) {
     let bytes = std::fs::read(path).expect("the scene file");
-    let messages = decode_all(&bytes);
+    let messages = decode_with_own_schemas(&bytes);
     let states = trace.frames.len();
     assert_eq!(states as u32, evaluation.steps + 1, "reset and every step");
     let fixed: Vec<&str> = trace
@@ -479,7 +440,7 @@ fn the_plot_paths_the_docs_name_are_numbers_in_a_real_log() {
         LogOptions::default(),
     )
     .expect("the run");
-    let messages = decode_all(&std::fs::read(dir.join(LOG_FILE)).expect("log.mcap"));
+    let messages = decode_with_own_schemas(&std::fs::read(dir.join(LOG_FILE)).expect("log.mcap"));
     for path in &paths {
         let (topic, field) = path.split_at(path.find('.').expect("topic.field"));
         let field = &field[1..];
@@ -553,7 +514,7 @@ fn replay_writes_the_scene_of_a_logged_elite() {
         String::from_utf8_lossy(&output.stderr)
     );
     let scene = dir.join("replay").join(format!("scene-cell-{cell}.mcap"));
-    let messages = decode_all(&std::fs::read(&scene).expect("the scene file"));
+    let messages = decode_with_own_schemas(&std::fs::read(&scene).expect("the scene file"));
     let count = |topic: &str| messages.iter().filter(|m| m.topic == topic).count();
     assert_eq!(count(topics::ARENA), 1);
     assert!(count(topics::BODIES) > 1, "a state per step");

@@ -13,7 +13,9 @@ use poms_master::evaluator::LocalPool;
 use poms_master::log::replay::Verdict;
 use poms_master::log::{self, LOG_FILE, LogOptions, ReplayOptions, replay};
 use poms_master::results::{self, Fanout};
-use prost_reflect::{DescriptorPool, DynamicMessage};
+use prost_reflect::DynamicMessage;
+
+mod common;
 
 const RUN_FILES: [&str; 4] = [
     "spec.toml",
@@ -72,32 +74,10 @@ fn run_dir_with_log(name: &str, log_bytes: &[u8]) -> PathBuf {
 
 /// Decodes every message with nothing but the file's own registered schemas.
 fn generic_messages(bytes: &[u8]) -> Vec<(String, u32, u64, DynamicMessage)> {
-    let mut pools: HashMap<u16, DescriptorPool> = HashMap::new();
-    let mut out = Vec::new();
-    for message in mcap::MessageStream::new(bytes).expect("mcap") {
-        let message = message.expect("message");
-        assert_eq!(message.channel.message_encoding, "protobuf");
-        let schema = message
-            .channel
-            .schema
-            .as_ref()
-            .expect("every channel has a schema");
-        assert_eq!(schema.encoding, "protobuf");
-        let pool = pools.entry(schema.id).or_insert_with(|| {
-            DescriptorPool::decode(schema.data.as_ref()).expect("schema is a FileDescriptorSet")
-        });
-        let descriptor = pool
-            .get_message_by_name(&schema.name)
-            .unwrap_or_else(|| panic!("schema names a message of its set: {}", schema.name));
-        let dynamic = DynamicMessage::decode(descriptor, message.data.as_ref()).expect("decodes");
-        out.push((
-            message.channel.topic.clone(),
-            message.sequence,
-            message.log_time,
-            dynamic,
-        ));
-    }
-    out
+    common::decode_with_own_schemas(bytes)
+        .into_iter()
+        .map(|d| (d.topic, d.sequence, d.log_time, d.message))
+        .collect()
 }
 
 fn field_u64(message: &DynamicMessage, name: &str) -> u64 {

@@ -1,4 +1,5 @@
-//! What the fuzz tests share: byte-level mutations of a file and scratch folders.
+//! What the master's integration tests share: byte-level mutations of a file, scratch
+//! folders, and decoding an MCAP file with nothing but its own registered schemas.
 // Each test binary uses the part it needs.
 #![allow(dead_code)]
 
@@ -93,4 +94,48 @@ pub fn apply(bytes: &mut Vec<u8>, mutation: &ByteMutation) {
             bytes[at..end].copy_from_slice(&le[..end - at]);
         }
     }
+}
+
+/// One message of an MCAP file, decoded generically.
+pub struct Decoded {
+    pub topic: String,
+    pub schema: String,
+    pub sequence: u32,
+    pub log_time: u64,
+    pub message: prost_reflect::DynamicMessage,
+}
+
+/// Decodes every message of the MCAP `bytes` with the file's own schemas only (protobuf
+/// FileDescriptorSets), as an independent reader would.
+pub fn decode_with_own_schemas(bytes: &[u8]) -> Vec<Decoded> {
+    use prost_reflect::{DescriptorPool, DynamicMessage};
+    let mut pools: std::collections::HashMap<u16, DescriptorPool> = Default::default();
+    let mut out = Vec::new();
+    for message in mcap::MessageStream::new(bytes).expect("an MCAP file") {
+        let message = message.expect("a readable message");
+        assert_eq!(message.channel.message_encoding, "protobuf");
+        let schema = message
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
+        assert_eq!(schema.encoding, "protobuf");
+        let pool = pools.entry(schema.id).or_insert_with(|| {
+            DescriptorPool::decode(schema.data.as_ref())
+                .expect("the schema is a complete FileDescriptorSet")
+        });
+        let descriptor = pool
+            .get_message_by_name(&schema.name)
+            .unwrap_or_else(|| panic!("the schema's set defines {}", schema.name));
+        let decoded = DynamicMessage::decode(descriptor, message.data.as_ref())
+            .unwrap_or_else(|e| panic!("a {} message decodes: {e}", schema.name));
+        out.push(Decoded {
+            topic: message.channel.topic.clone(),
+            schema: schema.name.clone(),
+            sequence: message.sequence,
+            log_time: message.log_time,
+            message: decoded,
+        });
+    }
+    out
 }
