@@ -1,21 +1,26 @@
 //! Steps/s and rollouts/s of every environment on one thread, policy included.
 //!
 //! Run: `cargo bench -p poms-envs --bench env_steps` (optionally `-- ENV_NAME ...`).
-//! A plain harness: one warm-up rollout, then U(-1, 1) policies for at least 3 s per env.
+//! A plain harness: one warm-up rollout, then U(-1, 1) policies for at least 3 s per env
+//! (a smoke run, under `cargo test`: 3 rollouts per env; see `mode.rs`).
 
 use std::time::{Duration, Instant};
 
 use poms_envs::{EnvKind, rollout};
 
+// The workspace's one bench-mode helper lives with the master's benches.
+#[path = "../../master/benches/common/mode.rs"]
+mod mode;
+
 fn main() {
-    let wanted: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('-'))
-        .collect();
+    let mode = mode::Mode::detect();
+    let names: Vec<&'static str> = EnvKind::ALL.iter().map(|k| k.name()).collect();
+    let wanted = mode::sections(&names);
+    let (min_time, min_rollouts) = mode.pick((Duration::from_secs(3), 20), (Duration::ZERO, 3));
     println!("| env | rollouts/s | env steps/s | mean steps/rollout |");
     println!("|---|---:|---:|---:|");
     for kind in EnvKind::ALL {
-        if !wanted.is_empty() && !wanted.iter().any(|w| w == kind.name()) {
+        if !wanted.contains(&kind.name()) {
             continue;
         }
         let spec = kind.spec();
@@ -33,13 +38,14 @@ fn main() {
         std::hint::black_box(rollout(&spec, &params, 7));
         let (mut rollouts, mut steps) = (0u64, 0u64);
         let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(3) || rollouts < 20 {
+        while start.elapsed() < min_time || rollouts < min_rollouts {
             next_policy(&mut params);
             let evaluation = std::hint::black_box(rollout(&spec, &params, 7));
             rollouts += 1;
             steps += u64::from(evaluation.steps);
         }
         let seconds = start.elapsed().as_secs_f64();
+        assert!(steps >= rollouts, "{}: a rollout takes at least one step", kind.name());
         println!(
             "| {} | {:.1} | {:.0} | {:.1} |",
             kind.name(),

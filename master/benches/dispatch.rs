@@ -5,7 +5,8 @@
 //! A real server listens on 127.0.0.1:0; WORKERS in-process clients speak the real
 //! protocol (hello, credit, results) but return canned descriptors without simulating.
 //! The evaluator side submits 2D-Striker-sized batches of 200 policies through the same
-//! `RemotePool` an experiment uses.
+//! `RemotePool` an experiment uses, for 5 s (a smoke run, under `cargo test`: 20 batches;
+//! see `common/mode.rs`).
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -82,12 +83,19 @@ async fn noop_worker(url: String, name: String) {
     }
 }
 
+#[path = "common/mode.rs"]
+mod mode;
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let workers: usize = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(4);
+    let mode = mode::Mode::detect();
+    let workers: usize = match mode::positional_args().first() {
+        None => 4,
+        Some(a) => match a.parse() {
+            Ok(n) if n > 0 => n,
+            _ => return Err(format!("WORKERS is a whole number above 0, not `{a}`").into()),
+        },
+    };
+    let (min_time, min_batches) = mode.pick((Duration::from_secs(5), 1), (Duration::ZERO, 20));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -123,9 +131,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     pool.evaluate(&env, 0, &batch)?; // warm-up
     let started = Instant::now();
-    let mut evaluations = 0usize;
-    while started.elapsed() < Duration::from_secs(5) {
-        evaluations += pool.evaluate(&env, 0, &batch)?.len();
+    let (mut evaluations, mut batches) = (0usize, 0usize);
+    while started.elapsed() < min_time || batches < min_batches {
+        let answered = pool.evaluate(&env, 0, &batch)?.len();
+        assert_eq!(answered, batch.len(), "every policy of a batch is answered once");
+        evaluations += answered;
+        batches += 1;
     }
     let seconds = started.elapsed().as_secs_f64();
     println!("| no-op workers | batch | evaluations/s | params MB/s |");

@@ -12,11 +12,15 @@
 //! - `loop`: share of a PoMS loop's wall time spent outside rollouts, paper schedule,
 //!   2 evaluator threads (2D-Striker unless POMS_BENCH_ENV says otherwise).
 //!
+//! A smoke run (under `cargo test`, see `common/mode.rs`) runs every section with tiny
+//! archives, 2–3 epochs and short loops: the code paths, not the figures.
+//!
 //! Environment knobs: POMS_BENCH_PAPER_EPOCHS (cap on the paper and authors schedules'
 //! epochs in `schedules`, default their 20,000), POMS_BENCH_LOOPS (loops in `loop`, default 2),
 //! POMS_BENCH_REFIT_EPOCHS (epochs timed in `refit`, default 10), POMS_BENCH_COVARIANCE
 //! (`paper` or `pinv` in `loop`, default paper), POMS_BENCH_SCHEDULE (the AE schedule in
-//! `loop`: paper, authors or fast; default paper).
+//! `loop` and `steps`: paper, authors or fast; default paper, whose refits run for minutes
+//! to hours: the figures in docs/benchmarks.md use `fast`).
 
 use std::time::Instant;
 
@@ -30,12 +34,9 @@ use poms_master::manifold::{Manifold, sample_latent};
 use poms_master::rng::{Stream, stream};
 use rand_distr::{Distribution, StandardNormal};
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
+#[path = "common/mode.rs"]
+mod mode;
+use mode::{Mode, env_usize};
 
 fn child() {
     let (p, h, m) = (2052, 100, 50);
@@ -123,11 +124,11 @@ fn default_train() -> TrainConfig {
     spec.manifold_settings().train
 }
 
-fn refit() {
-    let (n, p) = (10_000, 2052);
+fn refit(mode: Mode) {
+    let (n, p) = (mode.pick(10_000, 300), 2052);
     let data = synthetic(n, p, 3);
     let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
-    let epochs = env_usize("POMS_BENCH_REFIT_EPOCHS", 10) as u64;
+    let epochs = env_usize("POMS_BENCH_REFIT_EPOCHS", mode.pick(10, 2)) as u64;
     for (label, lr) in [("default lr", 1e-3), ("paper lr", 1e-5)] {
         let mut config = default_train();
         config.learning_rate = lr;
@@ -189,9 +190,10 @@ fn decoded_steps(ae: &Autoencoder, data: &[Vec<f32>], count: usize) -> (f64, f64
 /// 22,000, one loop later), from the same Glorot initialisation and with the same held-out
 /// rows (the oldest 30%): epochs, time, held-out error and decoded latent steps. Then the
 /// `authors` schedule's first refit (nothing held out, every epoch) on the early archive.
-fn schedules() {
-    let max_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", 20_000) as u64;
-    for evals in [2_000, 22_000] {
+fn schedules(mode: Mode) {
+    let max_epochs = env_usize("POMS_BENCH_PAPER_EPOCHS", mode.pick(20_000, 3)) as u64;
+    let (early, late) = mode.pick((2_000, 22_000), (200, 400));
+    for evals in [early, late] {
         let data = striker_archive(evals);
         let p = data[0].len();
         println!(
@@ -201,6 +203,7 @@ fn schedules() {
         );
         let ae = Autoencoder::new(p, 100, 50, &mut stream(1, Stream::Manifold));
         let paper = TrainSchedule::Paper.train_config(64, 0.3);
+        let fast = TrainSchedule::Fast.train_config(64, 0.3);
         let candidates = [
             (
                 "paper",
@@ -213,7 +216,8 @@ fn schedules() {
                 "fast (oldest 30% held out)",
                 TrainConfig {
                     held_out: HeldOut::Oldest,
-                    ..TrainSchedule::Fast.train_config(64, 0.3)
+                    max_epochs: mode.pick(fast.max_epochs, 3),
+                    ..fast
                 },
             ),
         ];
@@ -229,7 +233,7 @@ fn schedules() {
                 report.test_loss,
             );
         }
-        if evals == 2_000 {
+        if evals == early {
             let config = TrainConfig {
                 test_share: 0.0,
                 max_epochs,
@@ -250,10 +254,11 @@ fn schedules() {
 /// Decoded step sizes: ‖D(z') − D(E(θ))‖ for z' ~ N(E(θ), Σ_Z) under `paper` and `pinv`,
 /// against the parameter-space step ‖N(0, σ_Θ² I)‖ ≈ σ_Θ √P, on an AE trained (default
 /// schedule) on a real 2D-Striker archive.
-fn steps() {
-    let data = striker_archive(12_000);
+fn steps(mode: Mode) {
+    let data = striker_archive(mode.pick(12_000, 300));
     let p = data[0].len();
-    let spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1, 0);
+    let mut spec = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 1, 0);
+    spec.manifold.schedule = schedule_knob();
     let settings = spec.manifold_settings();
     let ae = Autoencoder::new(
         p,
@@ -261,12 +266,9 @@ fn steps() {
         settings.latent_size,
         &mut stream(1, Stream::Manifold),
     );
-    let (ae, report) = train(
-        &ae,
-        &data,
-        &settings.train,
-        &mut stream(1, Stream::Manifold),
-    );
+    let mut train_config = settings.train;
+    train_config.max_epochs = mode.pick(train_config.max_epochs, 3);
+    let (ae, report) = train(&ae, &data, &train_config, &mut stream(1, Stream::Manifold));
     let sigma = settings.sigma_theta;
     let parents: Vec<&[f32]> = data.iter().take(300).map(Vec::as_slice).collect();
     let zs = ae.encode_batch(&parents);
@@ -327,20 +329,37 @@ impl<E: Evaluator> Evaluator for Timed<E> {
     }
 }
 
-fn poms_loop_share() {
+/// POMS_BENCH_SCHEDULE: the AE schedule of `loop` and `steps` (default: the spec default).
+fn schedule_knob() -> TrainSchedule {
+    match std::env::var("POMS_BENCH_SCHEDULE") {
+        Err(_) => TrainSchedule::default(),
+        Ok(name) => poms_master::config::parse_name(&name).unwrap_or_else(|_| {
+            eprintln!("POMS_BENCH_SCHEDULE={name}: expected paper, authors or fast");
+            std::process::exit(2);
+        }),
+    }
+}
+
+fn poms_loop_share(mode: Mode) {
     let loops = env_usize("POMS_BENCH_LOOPS", 2) as u64;
-    let evals = 2000 + loops * 100 * 200;
+    // The paper's schedule (2,000 initial, 100 iterations × 200 per loop); a smoke run's
+    // loops are 3 iterations × 20 after 40 initial policies, with at most 3 epochs a refit.
+    let (initial, iterations, batch) = mode.pick((2_000, 100, 200), (40, 3, 20));
+    let evals = initial + loops * iterations * batch;
     let env: EnvKind = std::env::var("POMS_BENCH_ENV")
         .map(|e| e.parse().expect("an env name"))
         .unwrap_or(EnvKind::Striker2d);
     let mut spec = ExperimentSpec::paper(env, Algo::Poms, evals, 0);
+    spec.initial_population = initial;
+    spec.iterations_per_loop = iterations;
+    spec.batch_size = batch;
+    if mode == Mode::Smoke {
+        spec.manifold.max_epochs = Some(3);
+    }
     if let Ok(mode) = std::env::var("POMS_BENCH_COVARIANCE") {
         spec.manifold.latent_covariance = mode.parse().expect("paper or pinv");
     }
-    if let Ok(schedule) = std::env::var("POMS_BENCH_SCHEDULE") {
-        spec.manifold.schedule =
-            poms_master::config::parse_name(&schedule).expect("paper, authors or fast");
-    }
+    spec.manifold.schedule = schedule_knob();
     let mut experiment = Experiment::new(spec.clone()).expect("valid");
     let mut pool = Timed {
         inner: LocalPool::new(2),
@@ -382,8 +401,9 @@ fn poms_loop_share() {
     let per_iteration = other / other_count.max(1) as f64;
     let refit_seconds = opening - per_iteration * refits.len() as f64;
     println!(
-        "loop[{env}, {}]: {loops} PoMS loops at the paper schedule (100 × 200 evaluations, measured default AE schedule), 2 threads: wall {wall:.1} s, rollouts {rollouts:.1} s, outside rollouts {:.1} s = {:.1}% (refits {refit_seconds:.1} s, children + archive {:.1} ms per iteration); refits (epochs, held-out) {refits:?}; latent children {latent}/{mutated}",
+        "loop[{env}, {}]: {loops} PoMS loops of {iterations} × {batch} evaluations, AE schedule {:?}, 2 threads: wall {wall:.1} s, rollouts {rollouts:.1} s, outside rollouts {:.1} s = {:.1}% (refits {refit_seconds:.1} s, children + archive {:.1} ms per iteration); refits (epochs, held-out) {refits:?}; latent children {latent}/{mutated}",
         spec.manifold.latent_covariance,
+        spec.manifold.schedule,
         wall - rollouts,
         100.0 * (wall - rollouts) / wall.max(1e-9),
         1e3 * per_iteration
@@ -391,24 +411,14 @@ fn poms_loop_share() {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('-'))
-        .collect();
-    let want = |s: &str| args.is_empty() || args.iter().any(|a| a == s);
-    if want("child") {
-        child();
-    }
-    if want("refit") {
-        refit();
-    }
-    if want("schedules") {
-        schedules();
-    }
-    if want("loop") {
-        poms_loop_share();
-    }
-    if want("steps") {
-        steps();
+    let mode = Mode::detect();
+    for section in mode::sections(&["child", "refit", "schedules", "loop", "steps"]) {
+        match section {
+            "child" => child(),
+            "refit" => refit(mode),
+            "schedules" => schedules(mode),
+            "loop" => poms_loop_share(mode),
+            _ => steps(mode),
+        }
     }
 }

@@ -3,16 +3,36 @@
 //!
 //! Run: `cargo bench -p poms-master --bench remote_vs_embedded [-- EVALS]`
 //! (default 10,000 evaluations of 2D-Striker MAPE-Iso at the paper's schedule).
-//! Each mode runs the identical spec; the two results folders are also compared.
+//! Each mode runs the identical spec; the two results folders must be identical (the run
+//! fails otherwise). A smoke run (under `cargo test`, see `common/mode.rs`) does 300
+//! evaluations.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
-use std::time::Instant;
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
 
-fn spawn(
-    bin: &str,
-    args: &[&str],
-) -> std::io::Result<(Child, std::io::Lines<BufReader<std::process::ChildStdout>>)> {
+#[path = "common/mode.rs"]
+mod mode;
+
+/// Longest wait for one readiness line of a started process.
+const READY_WITHIN: Duration = Duration::from_secs(60);
+
+type Lines = Receiver<std::io::Result<String>>;
+
+/// A started process, killed when dropped (so an early error leaves nothing running).
+struct Started(Child);
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `bin`; its stdout lines arrive on the receiver (read on a thread, so a wait for
+/// one can time out).
+fn spawn(bin: &str, args: &[&str]) -> std::io::Result<(Started, Lines)> {
     let mut child = Command::new(bin)
         .args(args)
         .stdout(Stdio::piped())
@@ -22,29 +42,47 @@ fn spawn(
         .stdout
         .take()
         .ok_or_else(|| std::io::Error::other("no stdout"))?;
-    Ok((child, BufReader::new(stdout).lines()))
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Ok((Started(child), rx))
 }
 
-fn wait_line(
-    lines: &mut std::io::Lines<BufReader<std::process::ChildStdout>>,
-    needle: &str,
-) -> std::io::Result<String> {
-    for line in lines.by_ref() {
-        let line = line?;
-        if line.contains(needle) {
-            return Ok(line);
+/// The first line holding `needle`, within [`READY_WITHIN`].
+fn wait_line(lines: &Lines, needle: &str) -> std::io::Result<String> {
+    let deadline = Instant::now() + READY_WITHIN;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(line) => {
+                let line = line?;
+                if line.contains(needle) {
+                    return Ok(line);
+                }
+            }
+            Err(_) => {
+                return Err(std::io::Error::other(format!(
+                    "no line with `{needle}` within {READY_WITHIN:?} (or the process ended)"
+                )));
+            }
         }
     }
-    Err(std::io::Error::other(format!(
-        "process ended before `{needle}`"
-    )))
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let evals = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .unwrap_or_else(|| "10000".into());
+    let mode = mode::Mode::detect();
+    let evals = match mode::positional_args().first() {
+        None => mode.pick(10_000u64, 300).to_string(),
+        Some(a) => match a.parse::<u64>() {
+            Ok(n) if n > 0 => n.to_string(),
+            _ => return Err(format!("EVALS is a whole number above 0, not `{a}`").into()),
+        },
+    };
     let master = env!("CARGO_BIN_EXE_poms-master");
     let worker = master.replace("poms-master", "poms-worker");
     if !std::path::Path::new(&worker).exists() {
@@ -81,7 +119,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let results = dir.join("served");
     let results_arg = results.to_string_lossy().into_owned();
-    let (server, mut server_lines) = spawn(
+    let (server, server_lines) = spawn(
         master,
         &[
             "serve",
@@ -91,7 +129,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &results_arg,
         ],
     )?;
-    let address = wait_line(&mut server_lines, "listening on")?
+    let address = wait_line(&server_lines, "listening on")?
         .rsplit(' ')
         .next()
         .map(str::to_owned)
@@ -100,11 +138,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut workers = Vec::new();
     for i in 0..2 {
         let name = format!("bench{i}");
-        let (child, mut lines) = spawn(
+        let (child, lines) = spawn(
             &worker,
             &["--master", &url, "--threads", "1", "--id", &name],
         )?;
-        wait_line(&mut lines, "connected to")?;
+        wait_line(&lines, "connected to")?;
         workers.push(child);
     }
     let started = Instant::now();
@@ -124,13 +162,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let same = ["coverage.csv", "archive.csv", "archive_params.f32"]
         .iter()
         .all(|f| {
-            std::fs::read(embedded_out.join(f)).ok()
-                == std::fs::read(results.join(&id).join(f)).ok()
+            let embedded = std::fs::read(embedded_out.join(f)).ok();
+            let served = std::fs::read(results.join(&id).join(f)).ok();
+            embedded.is_some() && embedded == served
         });
-    for mut child in workers.into_iter().chain([server]) {
-        let _ = child.kill();
-        let _ = child.wait();
-    }
+    drop(workers);
+    drop(server);
     let n: f64 = evals.parse()?;
     println!("| mode | evaluations | seconds | evaluations/s |");
     println!("|---|---:|---:|---:|");
@@ -147,5 +184,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         100.0 * embedded / remote
     );
     std::fs::remove_dir_all(&dir).ok();
+    assert!(same, "the embedded and distributed results folders differ");
     Ok(())
 }

@@ -1,0 +1,84 @@
+//! How big a benchmark run is, and which of its sections run: shared by every bench
+//! binary of the workspace (`envs/benches/env_steps.rs` includes this file by path).
+//!
+//! `cargo bench` passes `--bench`: the run is a benchmark, with the budgets its figures
+//! were taken with. Anything else (`cargo test`, which builds and runs the benches too
+//! because their targets say `test = true`, or the binary started by hand) is a smoke
+//! run: the same code paths with budgets small enough for the test suite, so a bench
+//! whose command is in the docs cannot rot unnoticed. `POMS_BENCH_SMOKE=1` asks for a
+//! smoke run under `cargo bench` as well. A smoke run's figures are not benchmarks.
+
+#![allow(dead_code)] // each bench uses the part it needs
+
+/// Benchmark budgets or smoke budgets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Bench,
+    Smoke,
+}
+
+impl Mode {
+    /// The mode of this process (see the module docs).
+    pub fn detect() -> Mode {
+        let smoke_asked = std::env::var("POMS_BENCH_SMOKE").is_ok_and(|v| v != "0");
+        if std::env::args().any(|a| a == "--bench") && !smoke_asked {
+            Mode::Bench
+        } else {
+            eprintln!(
+                "smoke run (tiny budgets, figures are not benchmarks): `cargo bench` runs the benchmark"
+            );
+            Mode::Smoke
+        }
+    }
+
+    /// `bench` in a benchmark, `smoke` in a smoke run.
+    pub fn pick<T>(self, bench: T, smoke: T) -> T {
+        match self {
+            Mode::Bench => bench,
+            Mode::Smoke => smoke,
+        }
+    }
+}
+
+/// The positional arguments (flags such as cargo's `--bench` left out).
+pub fn positional_args() -> Vec<String> {
+    std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect()
+}
+
+/// The sections to run: the ones named on the command line, or all of `known` when none
+/// is. An unknown name exits with status 2 and the list of known ones.
+pub fn sections(known: &[&'static str]) -> Vec<&'static str> {
+    let asked = positional_args();
+    if asked.is_empty() {
+        return known.to_vec();
+    }
+    let mut chosen = Vec::new();
+    for name in &asked {
+        match known.iter().find(|k| **k == name.as_str()) {
+            Some(k) => chosen.push(*k),
+            None => {
+                eprintln!(
+                    "unknown section `{name}`: the sections are {}",
+                    known.join(", ")
+                );
+                std::process::exit(2);
+            }
+        }
+    }
+    chosen
+}
+
+/// A numeric knob from the environment (`POMS_BENCH_*`), else `default`. A value that is
+/// set but not a number exits with status 2 rather than being ignored.
+pub fn env_usize(name: &str, default: usize) -> usize {
+    match std::env::var(name) {
+        Err(_) => default,
+        Ok(v) => v.parse().unwrap_or_else(|_| {
+            eprintln!("{name}={v}: expected a whole number");
+            std::process::exit(2);
+        }),
+    }
+}
