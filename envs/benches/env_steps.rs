@@ -45,7 +45,11 @@ fn main() {
             steps += u64::from(evaluation.steps);
         }
         let seconds = start.elapsed().as_secs_f64();
-        assert!(steps >= rollouts, "{}: a rollout takes at least one step", kind.name());
+        assert!(
+            steps >= rollouts,
+            "{}: a rollout takes at least one step",
+            kind.name()
+        );
         println!(
             "| {} | {:.1} | {:.0} | {:.1} |",
             kind.name(),

@@ -134,7 +134,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut evaluations, mut batches) = (0usize, 0usize);
     while started.elapsed() < min_time || batches < min_batches {
         let answered = pool.evaluate(&env, 0, &batch)?.len();
-        assert_eq!(answered, batch.len(), "every policy of a batch is answered once");
+        assert_eq!(
+            answered,
+            batch.len(),
+            "every policy of a batch is answered once"
+        );
         evaluations += answered;
         batches += 1;
     }

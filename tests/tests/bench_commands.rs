@@ -317,7 +317,16 @@ fn an_unknown_section_or_knob_is_a_problem() {
         .flat_map(|c| problems_of(c, &targets))
         .collect();
     assert_eq!(problems.len(), 3, "{problems:?}");
-    assert!(problems[0].contains("no section `schedule`"), "{problems:?}");
-    assert!(problems[1].contains("POMS_BENCH_NO_SUCH_KNOB"), "{problems:?}");
-    assert!(problems[2].contains("no bench `no_such_bench`"), "{problems:?}");
+    assert!(
+        problems[0].contains("no section `schedule`"),
+        "{problems:?}"
+    );
+    assert!(
+        problems[1].contains("POMS_BENCH_NO_SUCH_KNOB"),
+        "{problems:?}"
+    );
+    assert!(
+        problems[2].contains("no bench `no_such_bench`"),
+        "{problems:?}"
+    );
 }
