@@ -85,6 +85,20 @@ pub fn workspace_root() -> PathBuf {
         .to_owned()
 }
 
+/// The user docs' pages, relative to the workspace root: `README.md`, then `docs/*.md` in
+/// name order.
+pub fn docs_pages(root: &Path) -> Vec<PathBuf> {
+    let mut docs: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
+        .expect("docs/ is readable")
+        .map(|entry| entry.expect("docs/ entry").path())
+        .filter(|path| path.extension().is_some_and(|e| e == "md") && path.is_file())
+        .map(|path| Path::new("docs").join(path.file_name().expect("a file name")))
+        .collect();
+    docs.sort();
+    docs.insert(0, PathBuf::from("README.md"));
+    docs
+}
+
 /// A port on 127.0.0.1 that was free a moment ago (bound, then released).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

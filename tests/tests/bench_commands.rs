@@ -15,7 +15,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use poms_tests::workspace_root;
+use poms_tests::{docs_pages, workspace_root};
 
 /// The bench-mode helper every bench includes by path.
 const MODE_HELPER: &str = "master/benches/common/mode.rs";
@@ -172,17 +172,6 @@ fn bench_targets(root: &Path) -> BTreeMap<String, BTreeMap<String, BenchTarget>>
     packages
 }
 
-fn docs_pages(root: &Path) -> Vec<PathBuf> {
-    let mut pages: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
-        .expect("docs/ is readable")
-        .map(|entry| entry.expect("docs/ entry").path())
-        .filter(|path| path.extension().is_some_and(|e| e == "md"))
-        .collect();
-    pages.sort();
-    pages.insert(0, root.join("README.md"));
-    pages
-}
-
 /// What is wrong with one command against the workspace's bench targets.
 fn problems_of(
     command: &BenchCommand,
@@ -240,13 +229,8 @@ fn every_docs_bench_command_names_a_bench_the_tests_run() {
     let targets = bench_targets(&root);
     let mut commands = Vec::new();
     for page in docs_pages(&root) {
-        let text = std::fs::read_to_string(&page).expect("a readable page");
-        let name = page
-            .strip_prefix(&root)
-            .unwrap_or(&page)
-            .display()
-            .to_string();
-        commands.extend(extract(&name, &text));
+        let text = std::fs::read_to_string(root.join(&page)).expect("a readable page");
+        commands.extend(extract(&page.display().to_string(), &text));
     }
     assert!(
         commands.len() >= 4,

@@ -28,7 +28,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
 use std::time::Instant;
 
-use poms_tests::{WAIT, binary, temp_dir, workspace_root};
+use poms_tests::{WAIT, binary, docs_pages, temp_dir, workspace_root};
 use serde::Deserialize;
 
 // -------------------------------------------------------------------------------------
@@ -777,16 +777,7 @@ fn normalize(line: &str) -> String {
 
 /// The commands of README.md and docs/*.md.
 fn docs_commands(root: &Path) -> Vec<DocCommand> {
-    let mut pages = vec![PathBuf::from("README.md")];
-    let mut docs: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
-        .expect("docs/ is readable")
-        .map(|entry| entry.expect("docs/ entry").path())
-        .filter(|path| path.extension().is_some_and(|e| e == "md") && path.is_file())
-        .map(|path| Path::new("docs").join(path.file_name().expect("a file name")))
-        .collect();
-    docs.sort();
-    pages.extend(docs);
-    pages
+    docs_pages(root)
         .iter()
         .flat_map(|page| {
             let text = std::fs::read_to_string(root.join(page))

@@ -7,7 +7,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use poms_tests::workspace_root;
+use poms_tests::{docs_pages, workspace_root};
 
 /// GitHub's id for a heading's text.
 fn heading_id(text: &str) -> String {
@@ -76,13 +76,7 @@ fn link_targets(markdown: &str) -> Vec<(usize, String)> {
 }
 
 fn pages(root: &Path) -> Vec<PathBuf> {
-    let mut pages: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
-        .expect("docs/ is readable")
-        .map(|entry| entry.expect("docs/ entry").path())
-        .filter(|path| path.extension().is_some_and(|e| e == "md"))
-        .collect();
-    pages.sort();
-    pages.insert(0, root.join("README.md"));
+    let mut pages: Vec<PathBuf> = docs_pages(root).iter().map(|p| root.join(p)).collect();
     pages.push(root.join("clients/python/README.md"));
     pages
 }
