@@ -10,6 +10,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 use super::registry::{Registry, SubmitError, is_terminal};
+use crate::archive::GridArchive;
 
 /// Elites per `ArchivePage`.
 const PAGE: usize = 256;
@@ -165,23 +166,8 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
         let param_count = entry.spec.env.spec().param_count() as u32;
         let (tx, rx) = mpsc::channel(4);
         tokio::spawn(async move {
-            let mut cells = archive.filled_cells().to_vec();
-            cells.sort_unstable();
-            let total = cells.len() as u64;
-            for page_cells in cells.chunks(PAGE) {
-                let mut page = v1::ArchivePage {
-                    param_count,
-                    descriptor_len: archive.axes().len() as u32,
-                    total,
-                    ..Default::default()
-                };
-                for cell in page_cells {
-                    if let Some(elite) = archive.get(*cell) {
-                        page.cells.push(*cell as u64);
-                        page.descriptors.extend_from_slice(&elite.descriptor);
-                        poms_proto::pack_f32(&elite.params, &mut page.params);
-                    }
-                }
+            let pages = archive_pages(&archive, param_count);
+            for page in pages {
                 if tx.send(Ok(page)).await.is_err() {
                     break;
                 }
@@ -191,9 +177,73 @@ impl v1::experiments_server::Experiments for ExperimentsApi {
     }
 }
 
+/// The archive as `GetArchive` pages: ascending cells, at most [`PAGE`] elites each, every
+/// page carrying the total. An empty archive is one page with no elites, so a client
+/// always learns the total and the row sizes.
+fn archive_pages(archive: &GridArchive, param_count: u32) -> Vec<v1::ArchivePage> {
+    let mut cells = archive.filled_cells().to_vec();
+    cells.sort_unstable();
+    let total = cells.len() as u64;
+    let empty_page = || v1::ArchivePage {
+        param_count,
+        descriptor_len: archive.axes().len() as u32,
+        total,
+        ..Default::default()
+    };
+    if cells.is_empty() {
+        return vec![empty_page()];
+    }
+    cells
+        .chunks(PAGE)
+        .map(|page_cells| {
+            let mut page = empty_page();
+            for cell in page_cells {
+                if let Some(elite) = archive.get(*cell) {
+                    page.cells.push(*cell as u64);
+                    page.descriptors.extend_from_slice(&elite.descriptor);
+                    poms_proto::pack_f32(&elite.params, &mut page.params);
+                }
+            }
+            page
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::archive::testing::{LINE, offer_at};
+    use crate::rng::{Stream as RngStream, stream};
+
+    #[test]
+    fn an_empty_archive_is_one_page_with_its_total() {
+        let pages = archive_pages(&GridArchive::new(&LINE), 3);
+        assert_eq!(pages.len(), 1);
+        assert_eq!(
+            (
+                pages[0].total,
+                pages[0].param_count,
+                pages[0].descriptor_len
+            ),
+            (0, 3, 1)
+        );
+        assert!(pages[0].cells.is_empty() && pages[0].params.is_empty());
+    }
+
+    #[test]
+    fn pages_hold_ascending_cells_and_every_elite_once() {
+        let mut archive = GridArchive::new(&LINE);
+        let mut rng = stream(1, RngStream::Archive);
+        for cell in [99, 3, 50, 0] {
+            offer_at(&mut archive, cell, &[cell as f32, 1.0], &mut rng);
+        }
+        let pages = archive_pages(&archive, 2);
+        assert_eq!(pages.len(), 1);
+        assert_eq!(pages[0].cells, vec![0, 3, 50, 99]);
+        assert_eq!(pages[0].total, 4);
+        assert_eq!(pages[0].params.len(), 4 * 2 * 4);
+        assert_eq!(&pages[0].params[8..12], &3.0f32.to_le_bytes());
+    }
 
     #[test]
     fn long_messages_are_cut() {
