@@ -506,12 +506,17 @@ static TABLE: &[Entry] = &[
                 ],
                 &[Stdout("{id} done striker2d mape-iso")],
             ),
+            // stderr too: it says the cancel did nothing.
             wait(
                 &[
                     ("list|status ID|watch ID|cancel ID", "cancel {id}"),
                     ("MASTER:50051", "{addr}"),
+                    ("\"$POMS_TOKEN\"", "\"$POMS_TOKEN\" 2>&1"),
                 ],
-                &[Stdout("{id} done striker2d mape-iso")],
+                &[
+                    Stdout("{id} done striker2d mape-iso"),
+                    Stdout("{id} had already ended: nothing to cancel"),
+                ],
             ),
         ]),
     },

@@ -335,7 +335,16 @@ fn print_one(args: ExperimentArgs, cancel: bool) -> anyhow::Result<()> {
         } else {
             client.status(reference).await
         };
-        print_progress(&response.map_err(status_error)?.into_inner());
+        let progress = response.map_err(status_error)?.into_inner();
+        print_progress(&progress);
+        if cancel && poms_master::service::registry::is_terminal(progress.state) {
+            // Cancelling an ended experiment is not an error (a script may cancel a list
+            // of them), but it did nothing, and the user should know.
+            eprintln!(
+                "{} had already ended: nothing to cancel",
+                progress.experiment_id
+            );
+        }
         Ok(())
     })
 }
