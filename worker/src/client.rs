@@ -149,6 +149,18 @@ fn send_kind(kind: worker_message::Kind) -> v1::WorkerMessage {
     v1::WorkerMessage { kind: Some(kind) }
 }
 
+/// How often to send heartbeats, and how long a silent master is waited for: the
+/// master's interval (at least 50 ms) and its own drop timeout, or 10 intervals from a
+/// master that does not send one.
+fn silence_rules(welcome: &v1::Welcome) -> (Duration, Duration) {
+    let every = Duration::from_millis(u64::from(welcome.heartbeat_interval_ms.max(50)));
+    let limit = match welcome.heartbeat_timeout_ms {
+        0 => every * 10,
+        ms => Duration::from_millis(u64::from(ms)).max(every * 2),
+    };
+    (every, limit)
+}
+
 async fn session(
     channel: Channel,
     token: BearerToken,
@@ -182,22 +194,23 @@ async fn session(
         }
         Err(status) => return Ok(SessionEnd::Lost(status.to_string())),
     };
-    let heartbeat_every = match timeout(Duration::from_secs(10), inbound.message()).await {
-        Ok(Ok(Some(v1::MasterMessage {
-            kind: Some(master_message::Kind::Welcome(welcome)),
-        }))) => Duration::from_millis(u64::from(welcome.heartbeat_interval_ms.max(50))),
-        Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
-            return Err(WorkerError::Unauthenticated);
-        }
-        Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
-            return Err(WorkerError::Incompatible(status.message().to_owned()));
-        }
-        other => {
-            return Ok(SessionEnd::Lost(format!(
-                "no welcome from the master: {other:?}"
-            )));
-        }
-    };
+    let (heartbeat_every, silence_limit) =
+        match timeout(Duration::from_secs(10), inbound.message()).await {
+            Ok(Ok(Some(v1::MasterMessage {
+                kind: Some(master_message::Kind::Welcome(welcome)),
+            }))) => silence_rules(&welcome),
+            Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
+                return Err(WorkerError::Unauthenticated);
+            }
+            Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
+                return Err(WorkerError::Incompatible(status.message().to_owned()));
+            }
+            other => {
+                return Ok(SessionEnd::Lost(format!(
+                    "no welcome from the master: {other:?}"
+                )));
+            }
+        };
     // Readiness line for people and for tests.
     println!(
         "poms-worker {}: connected to {}",
@@ -215,7 +228,6 @@ async fn session(
         Arc::clone(stats),
     ));
     let mut ticks = interval(heartbeat_every);
-    let silence_limit = heartbeat_every * 10;
     let mut last_heard = Instant::now();
 
     let end = loop {
@@ -338,6 +350,26 @@ fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_silent_master_is_waited_for_as_long_as_it_waits_for_us() {
+        let welcome = |interval, timeout| v1::Welcome {
+            heartbeat_interval_ms: interval,
+            heartbeat_timeout_ms: timeout,
+            version: String::new(),
+        };
+        let ms = Duration::from_millis;
+        assert_eq!(
+            silence_rules(&welcome(1000, 10_000)),
+            (ms(1000), ms(10_000))
+        );
+        assert_eq!(silence_rules(&welcome(200, 3_000)), (ms(200), ms(3_000)));
+        // An older master sends no timeout: ten intervals, as before.
+        assert_eq!(silence_rules(&welcome(1000, 0)), (ms(1000), ms(10_000)));
+        // Never shorter than two intervals, never a zero interval.
+        assert_eq!(silence_rules(&welcome(1000, 1)), (ms(1000), ms(2000)));
+        assert_eq!(silence_rules(&welcome(0, 0)), (ms(50), ms(500)));
+    }
     use poms_envs::EnvKind;
 
     fn batch(count: u32, param_count: u32, bytes: usize) -> v1::EvaluationBatch {

@@ -32,6 +32,11 @@ pub struct Heartbeats {
     pub timeout: Duration,
 }
 
+/// Whole milliseconds of `d`, saturated at `u32::MAX` (about 50 days).
+fn millis_u32(d: Duration) -> u32 {
+    u32::try_from(d.as_millis()).unwrap_or(u32::MAX)
+}
+
 /// Serves worker streams.
 #[derive(Debug, Clone)]
 pub struct WorkersApi {
@@ -158,8 +163,9 @@ impl v1::workers_server::Workers for WorkersApi {
         hello.worker_id = printable_name(&hello.worker_id);
         let (outbox, outbox_rx) = mpsc::unbounded_channel();
         let _ = outbox.send(master_kind(master_message::Kind::Welcome(v1::Welcome {
-            heartbeat_interval_ms: self.heartbeats.interval.as_millis() as u32,
+            heartbeat_interval_ms: millis_u32(self.heartbeats.interval),
             version: ours.to_owned(),
+            heartbeat_timeout_ms: millis_u32(self.heartbeats.timeout),
         })));
         let worker = self
             .dispatcher
