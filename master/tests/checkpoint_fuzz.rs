@@ -142,7 +142,7 @@ enum FieldMutation {
     },
     Bandit {
         counts: usize,
-        sums: usize,
+        values: usize,
         last_arm: Option<u64>,
     },
     Stored {
@@ -229,9 +229,9 @@ fn field_mutation() -> impl Strategy<Value = FieldMutation> {
                 basis_len
             }),
         (0..20usize, 0..20usize, proptest::option::of(hostile_u64())).prop_map(
-            |(counts, sums, last_arm)| FieldMutation::Bandit {
+            |(counts, values, last_arm)| FieldMutation::Bandit {
                 counts,
-                sums,
+                values,
                 last_arm
             }
         ),
@@ -321,13 +321,13 @@ fn mutate_fields(checkpoint: &mut v1::Checkpoint, mutation: &FieldMutation) {
         }
         FieldMutation::Bandit {
             counts,
-            sums,
+            values,
             last_arm,
         } => {
             let operator = checkpoint.operator.get_or_insert_with(Default::default);
             let bandit = operator.bandit.get_or_insert_with(Default::default);
             bandit.counts = vec![u64::MAX; *counts];
-            bandit.sums = vec![f64::NAN; *sums];
+            bandit.values = vec![f64::NAN; *values];
             bandit.last_arm = *last_arm;
         }
         FieldMutation::Stored { cell, error } => {

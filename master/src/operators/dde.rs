@@ -254,15 +254,15 @@ impl Operator for Dde {
         self.manifold.watch(watcher);
     }
 
-    /// The bandit goes in `BanditState`: `counts` the counts, `sums` the moving-average
-    /// values (not sums, for this bandit). The fresh-loop flag is not kept: checkpoints
+    /// The bandit goes in `BanditState`: `counts` the counts, `values` the moving-average
+    /// values. The fresh-loop flag is not kept: checkpoints
     /// are taken at loop boundaries, and the driver refits again after a restore.
     fn save_state(&self) -> v1::OperatorState {
         let mut state = v1::OperatorState::default();
         self.manifold.save(&mut state);
         state.bandit = Some(v1::BanditState {
             counts: self.bandit.counts.clone(),
-            sums: self.bandit.values.clone(),
+            values: self.bandit.values.clone(),
             last_arm: self.last_arm.map(|a| a as u64),
         });
         state
@@ -275,20 +275,20 @@ impl Operator for Dde {
             .as_ref()
             .ok_or_else(|| CheckpointError::Invalid("DDE's bandit state is missing".into()))?;
         let arms = ARMS.len();
-        if bandit.counts.len() != arms || bandit.sums.len() != arms {
+        if bandit.counts.len() != arms || bandit.values.len() != arms {
             return Err(CheckpointError::Invalid(format!(
                 "DDE's bandit has {} counts and {} values in the checkpoint, {arms} arms here",
                 bandit.counts.len(),
-                bandit.sums.len()
+                bandit.values.len()
             )));
         }
-        if bandit.counts.contains(&0) || bandit.sums.iter().any(|v| !v.is_finite()) {
+        if bandit.counts.contains(&0) || bandit.values.iter().any(|v| !v.is_finite()) {
             return Err(CheckpointError::Invalid(
                 "DDE's bandit has a zero count or a non-finite value".into(),
             ));
         }
         self.bandit.counts = bandit.counts.clone();
-        self.bandit.values = bandit.sums.clone();
+        self.bandit.values = bandit.values.clone();
         self.last_arm = bandit
             .last_arm
             .and_then(|a| usize::try_from(a).ok())
