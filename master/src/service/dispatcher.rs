@@ -25,7 +25,8 @@
 //!
 //! [`verification`]: super::verification
 
-use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet, VecDeque};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, Weak};
 
@@ -34,6 +35,7 @@ use poms_proto::v1;
 use tokio::sync::mpsc::UnboundedSender;
 use tokio::sync::oneshot;
 
+use super::reply::Reply;
 use super::verification::{
     Claim, LocalJob, Rollback, Selector, VerificationStats, first_difference,
 };
@@ -99,7 +101,7 @@ enum ChunkKind {
     /// Policies an evaluator waits for.
     Primary {
         offset: usize,
-        reply: mpsc::Sender<ChunkOutcome>,
+        reply: Reply,
         /// The experiment's rollback mark when it was submitted (see [`Rollback`]).
         mark: u64,
         /// Answers held back until verified: the first worker's, then a disagreeing
@@ -341,24 +343,87 @@ impl Dispatcher {
         chunk_size: usize,
         mark: u64,
     ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
-        let (reply, replies) = mpsc::channel();
+        let size = chunk_size.max(1);
+        let sizes: Vec<usize> = policies.chunks(size).map(<[Vec<f32>]>::len).collect();
+        self.submit_sizes(experiment_id, env, task_seed, policies, &sizes, mark)
+    }
+
+    /// [`Dispatcher::submit`] in chunks of the given sizes, in order (they must add up to
+    /// the number of policies; a shortfall leaves the last policies out, an excess is cut).
+    /// The chunks are queued in that order, so the first sizes go out first.
+    pub fn submit_sizes(
+        &self,
+        experiment_id: &str,
+        env: &EnvSpec,
+        task_seed: u64,
+        policies: &[Vec<f32>],
+        sizes: &[usize],
+        mark: u64,
+    ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
+        self.queue_request(experiment_id, env, task_seed, policies, sizes, mark, false)
+    }
+
+    /// [`Dispatcher::submit_sizes`], the replies held until every chunk is answered (or
+    /// one fails) and then delivered together: for an evaluator that needs them all.
+    pub fn submit_gathered(
+        &self,
+        experiment_id: &str,
+        env: &EnvSpec,
+        task_seed: u64,
+        policies: &[Vec<f32>],
+        sizes: &[usize],
+        mark: u64,
+    ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
+        self.queue_request(experiment_id, env, task_seed, policies, sizes, mark, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn queue_request(
+        &self,
+        experiment_id: &str,
+        env: &EnvSpec,
+        task_seed: u64,
+        policies: &[Vec<f32>],
+        sizes: &[usize],
+        mark: u64,
+        gathered: bool,
+    ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
+        let (to, replies) = mpsc::channel();
         let param_count = env.param_count();
-        let mut state = self.lock();
-        let mut ids = Vec::new();
-        for (index, chunk) in policies.chunks(chunk_size.max(1)).enumerate() {
+        // Packing copies every parameter: done before taking the lock, which the worker
+        // streams need for every result and credit.
+        let mut packed = Vec::with_capacity(sizes.len());
+        let mut offset = 0;
+        for &size in sizes {
+            let chunk = &policies[offset.min(policies.len())..(offset + size).min(policies.len())];
+            if chunk.is_empty() {
+                break;
+            }
             let mut params = Vec::with_capacity(chunk.len() * param_count * 4);
             for policy in chunk {
                 poms_proto::pack_f32(policy, &mut params);
             }
+            packed.push((offset, chunk.len(), params));
+            offset += chunk.len();
+        }
+        let reply = if gathered {
+            Reply::gathered(packed.len(), to)
+        } else {
+            Reply::Each(to)
+        };
+        let wire_env = poms_proto::wire::env_to_wire(env.kind) as i32;
+        let mut state = self.lock();
+        let mut ids = Vec::with_capacity(packed.len());
+        for (offset, count, params) in packed {
             let batch_id = state.next_batch_id;
             state.next_batch_id += 1;
             let message = v1::EvaluationBatch {
                 batch_id,
                 experiment_id: experiment_id.to_owned(),
-                env: poms_proto::wire::env_to_wire(env.kind) as i32,
+                env: wire_env,
                 task_seed,
                 param_count: param_count as u32,
-                count: chunk.len() as u32,
+                count: count as u32,
                 params: params.into(),
             };
             state.chunks.insert(
@@ -369,7 +434,7 @@ impl Dispatcher {
                     holder: None,
                     rejected_by: Vec::new(),
                     kind: ChunkKind::Primary {
-                        offset: index * chunk_size.max(1),
+                        offset,
                         reply: reply.clone(),
                         mark,
                         claims: Vec::new(),
@@ -382,6 +447,17 @@ impl Dispatcher {
         }
         pump(&mut state);
         (ids, replies)
+    }
+
+    /// Policies waiting in the queue for a worker (every experiment's).
+    pub fn queued_policies(&self) -> usize {
+        let state = self.lock();
+        state
+            .queue
+            .iter()
+            .filter_map(|id| state.chunks.get(id))
+            .map(|chunk| chunk.message.count as usize)
+            .sum()
     }
 
     /// Forgets chunks nobody waits for any more (a cancelled experiment).
@@ -563,7 +639,7 @@ impl Dispatcher {
             }
         }
         // The evaluator may have given up (cancelled); nothing to deliver then.
-        let _ = reply.send(Ok(ChunkReply {
+        reply.send(Ok(ChunkReply {
             offset,
             evaluations,
         }));
@@ -612,7 +688,7 @@ fn accept(state: &mut State, batch_id: u64, worker: WorkerId, evaluations: Vec<E
                 }) = state.chunks.remove(&of)
                 {
                     state.counters.verified += 1;
-                    let _ = reply.send(Ok(ChunkReply {
+                    reply.send(Ok(ChunkReply {
                         offset,
                         evaluations,
                     }));
@@ -677,7 +753,7 @@ fn accept(state: &mut State, batch_id: u64, worker: WorkerId, evaluations: Vec<E
                 ..
             }) = state.chunks.remove(&batch_id)
             {
-                let _ = reply.send(Ok(ChunkReply {
+                reply.send(Ok(ChunkReply {
                     offset,
                     evaluations,
                 }));
@@ -727,7 +803,7 @@ fn reject(state: &mut State, batch_id: u64, worker: WorkerId, problem: &str) {
             }) = state.chunks.remove(&batch_id)
             {
                 // The evaluator may have given up already; nobody to tell then.
-                let _ = reply.send(Err(ChunkFailed {
+                reply.send(Err(ChunkFailed {
                     batch_id,
                     experiment_id: message.experiment_id,
                     attempts,
@@ -764,7 +840,7 @@ fn queue_local(state: &mut State, of: u64) {
         ..
     }) = state.chunks.remove(&of)
     {
-        let _ = reply.send(Err(ChunkFailed {
+        reply.send(Err(ChunkFailed {
             batch_id: of,
             experiment_id: message.experiment_id,
             attempts: 0,
@@ -850,11 +926,89 @@ fn parse_result(chunk: &Chunk, result: &v1::EvaluationResult) -> Result<Vec<Eval
         .collect()
 }
 
-/// Hands queued chunks to workers with credit, the one with most spare credit first. A
-/// chunk that a worker's results were rejected for goes to another worker first: to that
-/// one only once every connected worker has had it rejected.
+/// Hands queued chunks to workers with credit, the one with most spare credit first (ties
+/// to the oldest worker). A chunk that a worker's results were rejected for goes to
+/// another worker first: to that one only once every connected worker has had it rejected.
+///
+/// It runs on every submission, result and credit, under the lock, so it costs
+/// O(log workers) per chunk sent rather than a sort of every worker: with hundreds of
+/// workers the master spends its time on results, not on choosing.
 fn pump(state: &mut State) {
-    // A second opinion that no connected worker may give is the master's to give.
+    // Second opinions exist only when workers are verified.
+    if state.local.is_some() {
+        hand_orphans_to_master(state);
+    }
+    if state.queue.is_empty() {
+        return;
+    }
+    let mut ready: BinaryHeap<(u32, Reverse<WorkerId>)> = state
+        .workers
+        .iter()
+        .filter(|(_, w)| w.credits > 0)
+        .map(|(id, w)| (w.credits, Reverse(*id)))
+        .collect();
+    while !state.queue.is_empty() {
+        let Some((_, Reverse(worker_id))) = ready.pop() else {
+            return;
+        };
+        let Some(position) =
+            state
+                .queue
+                .iter()
+                .position(|batch_id| match state.chunks.get(batch_id) {
+                    // Abandoned: taken off the queue below like any other.
+                    None => true,
+                    Some(Chunk {
+                        kind: ChunkKind::SecondOpinion { exclude, .. },
+                        ..
+                    }) => *exclude != worker_id,
+                    Some(chunk) => {
+                        !chunk.rejected_by.contains(&worker_id)
+                            || state.workers.keys().all(|w| chunk.rejected_by.contains(w))
+                    }
+                })
+        else {
+            // Nothing queued is for this worker, and taking chunks off the queue cannot
+            // change that during this pump: the next worker is asked.
+            continue;
+        };
+        let Some(batch_id) = state.queue.remove(position) else {
+            return;
+        };
+        let Some(chunk) = state.chunks.get_mut(&batch_id) else {
+            // Abandoned: dropped from the queue, and the worker's credit is untouched.
+            ready.push((
+                state.workers.get(&worker_id).map_or(0, |w| w.credits),
+                Reverse(worker_id),
+            ));
+            continue;
+        };
+        let Some(worker) = state.workers.get_mut(&worker_id) else {
+            // Unreachable (the heap holds connected workers only), but keep the chunk.
+            state.queue.insert(position, batch_id);
+            continue;
+        };
+        let message = v1::MasterMessage {
+            kind: Some(v1::master_message::Kind::Batch(chunk.message.clone())),
+        };
+        if worker.outbox.send(message).is_err() {
+            // The stream is going away; its handler will remove the worker. Keep the chunk.
+            worker.credits = 0;
+            state.queue.insert(position, batch_id);
+            continue;
+        }
+        worker.credits -= 1;
+        worker.holding.insert(batch_id);
+        chunk.holder = Some(worker_id);
+        state.counters.sent += 1;
+        if worker.credits > 0 {
+            ready.push((worker.credits, Reverse(worker_id)));
+        }
+    }
+}
+
+/// A second opinion that no connected worker may give is the master's to give.
+fn hand_orphans_to_master(state: &mut State) {
     let orphans: Vec<u64> = state
         .queue
         .iter()
@@ -883,60 +1037,6 @@ fn pump(state: &mut State) {
             }
             queue_local(state, of);
         }
-    }
-    while !state.queue.is_empty() {
-        let mut ready: Vec<(WorkerId, u32)> = state
-            .workers
-            .iter()
-            .filter(|(_, w)| w.credits > 0)
-            .map(|(id, w)| (*id, w.credits))
-            .collect();
-        if ready.is_empty() {
-            return;
-        }
-        ready.sort_unstable_by_key(|&(id, credits)| (std::cmp::Reverse(credits), id));
-        let Some((worker_id, position)) = ready.iter().find_map(|&(worker_id, _)| {
-            state
-                .queue
-                .iter()
-                .position(|batch_id| match state.chunks.get(batch_id) {
-                    // Abandoned: taken off the queue below like any other.
-                    None => true,
-                    Some(Chunk {
-                        kind: ChunkKind::SecondOpinion { exclude, .. },
-                        ..
-                    }) => *exclude != worker_id,
-                    Some(chunk) => {
-                        !chunk.rejected_by.contains(&worker_id)
-                            || state.workers.keys().all(|w| chunk.rejected_by.contains(w))
-                    }
-                })
-                .map(|position| (worker_id, position))
-        }) else {
-            return; // what is queued waits for a worker that has not rejected it
-        };
-        let Some(batch_id) = state.queue.remove(position) else {
-            return;
-        };
-        let Some(chunk) = state.chunks.get_mut(&batch_id) else {
-            continue; // abandoned
-        };
-        let message = v1::MasterMessage {
-            kind: Some(v1::master_message::Kind::Batch(chunk.message.clone())),
-        };
-        let Some(worker) = state.workers.get_mut(&worker_id) else {
-            return;
-        };
-        if worker.outbox.send(message).is_err() {
-            // The stream is going away; its handler will remove the worker. Keep the chunk.
-            worker.credits = 0;
-            state.queue.insert(position, batch_id);
-            continue;
-        }
-        worker.credits -= 1;
-        worker.holding.insert(batch_id);
-        chunk.holder = Some(worker_id);
-        state.counters.sent += 1;
     }
 }
 
@@ -1026,6 +1126,62 @@ mod tests {
         // A late result from the departed worker is dropped.
         let late = held[0].as_ref().map(ok_result).expect("held");
         assert_eq!(dispatcher.complete(a, &late), ResultOutcome::NotHeld);
+    }
+
+    #[test]
+    fn gathered_replies_come_together_once_the_last_chunk_is_answered() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        let worker = dispatcher.add_worker("w", 1, tx);
+        dispatcher.grant(worker, 3);
+        let policies = vec![vec![0.0; env.param_count()]; 6];
+        let (ids, replies) = dispatcher.submit_gathered("e", &env, 0, &policies, &[3, 2, 1], 0);
+        assert_eq!(ids.len(), 3);
+        let batches: Vec<v1::EvaluationBatch> =
+            (0..3).filter_map(|_| next_batch(&mut rx)).collect();
+        assert_eq!(
+            batches.iter().map(|b| b.count).collect::<Vec<_>>(),
+            vec![3, 2, 1]
+        );
+        for batch in &batches[..2] {
+            assert_eq!(
+                dispatcher.complete(worker, &ok_result(batch)),
+                ResultOutcome::Accepted
+            );
+            assert!(replies.try_recv().is_err(), "held until the last chunk");
+        }
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&batches[2])),
+            ResultOutcome::Accepted
+        );
+        let mut offsets: Vec<usize> = replies
+            .try_iter()
+            .map(|r| r.expect("answered").offset)
+            .collect();
+        offsets.sort_unstable();
+        assert_eq!(offsets, vec![0, 3, 5]);
+
+        // A failure ends the request at once, with what was gathered before it.
+        let (_, replies) = dispatcher.submit_gathered("e", &env, 0, &policies[..2], &[1, 1], 0);
+        dispatcher.grant(worker, 2);
+        let first = next_batch(&mut rx).expect("sent");
+        let second = next_batch(&mut rx).expect("sent");
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&first)),
+            ResultOutcome::Accepted
+        );
+        for _ in 0..MAX_CHUNK_REJECTIONS {
+            assert!(matches!(
+                dispatcher.complete(worker, &malformed(&second)),
+                ResultOutcome::Rejected(_)
+            ));
+            dispatcher.grant(worker, 1);
+            let _ = next_batch(&mut rx);
+        }
+        let outcomes: Vec<ChunkOutcome> = replies.try_iter().collect();
+        assert_eq!(outcomes.len(), 2);
+        assert!(outcomes[0].is_ok() && outcomes[1].is_err());
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! - [`dispatcher`]: chunks waiting, chunks in flight, worker credit; the promises
 //!   "no evaluation lost or applied twice" live here.
 //! - [`remote_pool`]: the [`crate::evaluator::Evaluator`] over the dispatcher, so the
-//!   same driver runs embedded or distributed; [`spec_wire`]: the typed spec of the API.
+//!   same driver runs embedded or distributed (it cuts each batch into equal chunks and
+//!   takes their replies together, see `reply`); [`spec_wire`]: the typed spec of the API.
 //! - [`verification`]: which workers' answers are checked and how, and the rollback an
 //!   experiment takes when a worker was wrong.
 //! - [`workers_api`], [`experiments_api`]: the two gRPC services; [`registry`]: the
@@ -19,6 +20,7 @@ pub mod dispatcher;
 pub mod experiments_api;
 pub mod registry;
 pub mod remote_pool;
+mod reply;
 pub mod spec_wire;
 pub mod verification;
 pub mod workers_api;

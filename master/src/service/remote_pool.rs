@@ -50,14 +50,39 @@ impl RemotePool {
         })
     }
 
-    /// Chunks small enough that every connected thread gets about two, so one slow worker
-    /// does not hold up an iteration; results do not depend on it.
-    fn chunk_size(&self, batch: usize) -> usize {
-        let threads = self.dispatcher.worker_threads().max(4) as usize;
-        batch
-            .div_ceil(threads.saturating_mul(2))
-            .clamp(1, self.max_chunk)
+    /// The chunk sizes `batch` policies are cut into; results do not depend on them.
+    fn chunk_sizes(&self, batch: usize) -> Vec<usize> {
+        chunk_sizes_for(
+            batch,
+            self.dispatcher.queued_policies(),
+            self.dispatcher.worker_threads() as usize,
+            self.max_chunk,
+        )
     }
+}
+
+/// Equal chunks, about two per connected thread of the work waiting: this batch plus the
+/// `queued` policies of other experiments ahead of it. Alone (nothing queued), a batch is
+/// cut so every thread gets about two chunks, so one slow worker does not hold up an
+/// iteration and every chunk is out at once (a worker's credit covers its two): no
+/// result-to-next-batch round trip is on the iteration's critical path. Behind other
+/// experiments' work (a sweep), the same share of all the waiting work makes chunks larger:
+/// fewer messages for the master, which is what it spends its time on with hundreds of
+/// workers, while the other experiments' chunks keep every worker busy. `threads` counts as
+/// at least 4, so a master with one small worker still cuts chunks that a second worker
+/// joining can share.
+///
+/// Not shrinking chunks as the batch drains (guided self-scheduling): with 2D-Striker's
+/// sub-millisecond rollouts each small last chunk costs a round trip about as long as its
+/// rollouts, and measured it was no faster while sending more messages.
+fn chunk_sizes_for(batch: usize, queued: usize, threads: usize, max_chunk: usize) -> Vec<usize> {
+    let share = threads.max(4).saturating_mul(2);
+    let size = (batch + queued).div_ceil(share).clamp(1, max_chunk.max(1));
+    let mut sizes = vec![size; batch / size];
+    if !batch.is_multiple_of(size) {
+        sizes.push(batch % size);
+    }
+    sizes
 }
 
 impl Evaluator for RemotePool {
@@ -70,11 +95,16 @@ impl Evaluator for RemotePool {
         if let Some(rollback) = self.rollback() {
             return Err(rollback);
         }
-        let chunk_size = self.chunk_size(batch.len());
+        let sizes = self.chunk_sizes(batch.len());
         let mark = self.checkpointed_at.load(Ordering::SeqCst);
-        let (ids, replies) =
-            self.dispatcher
-                .submit(&self.experiment_id, env, task_seed, batch, chunk_size, mark);
+        let (ids, replies) = self.dispatcher.submit_gathered(
+            &self.experiment_id,
+            env,
+            task_seed,
+            batch,
+            &sizes,
+            mark,
+        );
         let mut slots: Vec<Option<Evaluation>> = vec![None; batch.len()];
         let mut waiting = ids.len();
         while waiting > 0 {
@@ -117,5 +147,37 @@ impl Evaluator for RemotePool {
             });
         }
         Ok(evaluations)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chunk_sizes_for;
+
+    #[test]
+    fn chunks_cover_the_batch_and_grow_behind_other_work() {
+        for (batch, queued, threads, max_chunk) in [
+            (200, 0, 8, 256),
+            (200, 0, 512, 256),
+            (7, 0, 1, 256),
+            (200, 5000, 512, 256),
+            (1000, 0, 1, 16),
+        ] {
+            let sizes = chunk_sizes_for(batch, queued, threads, max_chunk);
+            assert_eq!(sizes.iter().sum::<usize>(), batch);
+            assert!(sizes.windows(2).all(|w| w[0] >= w[1]), "{sizes:?}");
+            assert!(
+                sizes.iter().all(|s| (1..=max_chunk).contains(s)),
+                "{sizes:?}"
+            );
+        }
+        assert_eq!(chunk_sizes_for(200, 0, 512, 256), vec![1; 200]);
+        assert_eq!(
+            chunk_sizes_for(200, 0, 8, 256),
+            [vec![13; 15], vec![5]].concat()
+        );
+        // Behind other experiments' work the chunks stay larger: fewer messages.
+        assert!(chunk_sizes_for(200, 8000, 512, 256).len() < 40);
+        assert!(chunk_sizes_for(0, 0, 8, 256).is_empty());
     }
 }

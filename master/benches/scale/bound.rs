@@ -1,0 +1,211 @@
+//! The bound a synchronous schedule sets, from an embedded run of the same experiment.
+//!
+//! The experiment runs embedded (`results::run_into`, its logs and files included) with
+//! an evaluator that answers instantly with the simulated results and records each
+//! batch's rollout times. What remains between batches is the driver's own serial work
+//! (children, insertion, logging, checkpoints, refits), which no number of slots shortens.
+//! With `S` slots an iteration's rollouts take at least `max(sum / S, longest)`. So
+//!
+//! ```text
+//! T_bound(S) = serial + Σ_iterations max(sum_i / S, longest_i)
+//! U_bound(S) = Σ rollout time / (S · T_bound(S))        (the Amdahl figure)
+//! ```
+//!
+//! The embedded run's files are also the reference every distributed run must equal.
+
+use std::time::{Duration, Instant};
+
+use poms_envs::{EnvSpec, Evaluation};
+use poms_master::archive::{GridArchive, Insertion};
+use poms_master::config::ExperimentSpec;
+use poms_master::driver::{Experiment, IterationRecord, Observer, ObserverError};
+use poms_master::evaluator::{Evaluator, EvaluatorError};
+use poms_master::operators::Candidate;
+
+use super::sim::{self, Distribution, Model};
+
+/// Answers instantly with the simulated results, recording every batch.
+struct Instantly<'a> {
+    distribution: &'a Distribution,
+    model: Model,
+    /// Per batch: when it was asked for, when it was answered, its rollout times (s).
+    batches: Vec<(Instant, Instant, Vec<f64>)>,
+}
+
+impl Evaluator for Instantly<'_> {
+    fn evaluate(
+        &mut self,
+        env: &EnvSpec,
+        _task_seed: u64,
+        batch: &[Vec<f32>],
+    ) -> Result<Vec<Evaluation>, EvaluatorError> {
+        let asked = Instant::now();
+        let (evaluations, times): (Vec<Evaluation>, Vec<f64>) = batch
+            .iter()
+            .map(|p| {
+                let (evaluation, took) = sim::simulate(env, self.distribution, self.model, p);
+                (evaluation, took.as_secs_f64())
+            })
+            .unzip();
+        self.batches.push((asked, Instant::now(), times));
+        Ok(evaluations)
+    }
+}
+
+struct Quiet;
+
+impl Observer for Quiet {
+    fn iteration(
+        &mut self,
+        _: &IterationRecord,
+        _: &[Candidate],
+        _: &[Insertion],
+        _: &GridArchive,
+    ) -> Result<(), ObserverError> {
+        Ok(())
+    }
+}
+
+/// The schedule of one experiment, as the embedded run found it.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    /// The driver's serial work, seconds.
+    pub serial: f64,
+    /// Of which before the first batch of each loop (its refit, and that batch's children).
+    pub refits: f64,
+    /// CPU seconds of this process during the embedded run.
+    pub cpu: f64,
+    /// Per batch: (sum of rollout times, longest), seconds.
+    pub batches: Vec<(f64, f64)>,
+    /// Per iteration, from the embedded run's log: seconds since the previous one, and
+    /// whether a refit opened it.
+    pub iterations: Vec<(f64, bool)>,
+    /// Digest of the result files.
+    pub digest: u64,
+}
+
+impl Schedule {
+    /// Total rollout time, slot-seconds.
+    pub fn work(&self) -> f64 {
+        self.batches.iter().map(|b| b.0).sum()
+    }
+
+    /// The shortest wall time `slots` slots could take.
+    pub fn bound_seconds(&self, slots: usize) -> f64 {
+        self.serial
+            + self
+                .batches
+                .iter()
+                .map(|&(sum, longest)| (sum / slots as f64).max(longest))
+                .sum::<f64>()
+    }
+
+    /// The best utilisation `slots` slots could reach (the Amdahl figure).
+    pub fn bound_utilisation(&self, slots: usize) -> f64 {
+        self.work() / (slots as f64 * self.bound_seconds(slots))
+    }
+}
+
+/// Runs `spec` embedded and returns its schedule.
+pub fn embedded(
+    spec: &ExperimentSpec,
+    distribution: &Distribution,
+    model: Model,
+) -> Result<Schedule, Box<dyn std::error::Error>> {
+    let dir = tempfile::tempdir()?;
+    let run = dir.path().join("run");
+    poms_master::results::prepare_dir(&run, false)?;
+    let mut evaluator = Instantly {
+        distribution,
+        model,
+        batches: Vec::new(),
+    };
+    let mut experiment = Experiment::new(spec.clone())?;
+    let cpu_before = super::slots::process_cpu_seconds();
+    let started = Instant::now();
+    poms_master::results::run_into(&mut experiment, &mut evaluator, &run, &mut Quiet)?;
+    let wall = started.elapsed();
+    let cpu = super::slots::process_cpu_seconds() - cpu_before;
+    let answering: Duration = evaluator
+        .batches
+        .iter()
+        .map(|(asked, answered, _)| *answered - *asked)
+        .sum();
+    // A loop's refit runs just before its first batch is asked for.
+    let initial_batches = spec
+        .initial_population
+        .min(spec.evals)
+        .div_ceil(spec.batch_size.max(1));
+    let mut refits = 0.0;
+    let mut previous = started;
+    for (index, (asked, answered, _)) in evaluator.batches.iter().enumerate() {
+        let index = index as u64;
+        if index >= initial_batches
+            && (index - initial_batches).is_multiple_of(spec.iterations_per_loop.max(1))
+        {
+            refits += (*asked - previous).as_secs_f64();
+        }
+        previous = *answered;
+    }
+    Ok(Schedule {
+        serial: (wall - answering).as_secs_f64(),
+        refits,
+        cpu,
+        batches: evaluator
+            .batches
+            .iter()
+            .map(|(_, _, times)| {
+                (
+                    times.iter().sum(),
+                    times.iter().copied().fold(0.0, f64::max),
+                )
+            })
+            .collect(),
+        digest: super::run::digest(&run)?,
+        iterations: iteration_times(&run)?,
+    })
+}
+
+/// Per iteration of the run in `dir`, from its log: the seconds since the previous one
+/// (the log's elapsed time at each iteration) and whether a refit opened it.
+pub fn iteration_times(
+    dir: &std::path::Path,
+) -> Result<Vec<(f64, bool)>, Box<dyn std::error::Error>> {
+    let mut times = Vec::new();
+    let mut last = 0.0;
+    poms_master::log::stream_log_file(&dir.join(poms_master::log::LOG_FILE), |message| {
+        if let poms_master::log::LogMessage::Iteration(m) = message {
+            times.push((m.elapsed_seconds - last, m.refit_epochs.is_some()));
+            last = m.elapsed_seconds;
+        }
+        Ok::<(), poms_master::log::LogError>(())
+    })?;
+    Ok(times)
+}
+
+/// Between refits: the measured seconds of the iterations no refit opened (`measured`,
+/// from the distributed run's log), the least they could take with `slots` slots (the
+/// embedded run's time for the same iterations plus their rollouts' least makespan), and
+/// their rollout time (slot-seconds).
+pub fn between_refits(
+    schedule: &Schedule,
+    measured: &[(f64, bool)],
+    slots: usize,
+) -> (f64, f64, f64) {
+    let mut took = 0.0;
+    let mut least = 0.0;
+    let mut work = 0.0;
+    for ((&(embedded, refit), &(sum, longest)), &(distributed, _)) in schedule
+        .iterations
+        .iter()
+        .zip(&schedule.batches)
+        .zip(measured)
+    {
+        if !refit {
+            took += distributed;
+            least += embedded + (sum / slots as f64).max(longest);
+            work += sum;
+        }
+    }
+    (took, least, work)
+}

@@ -1,0 +1,276 @@
+//! The simulated worker slots, run in a child process (`scale --slots-child ...`) so that
+//! their CPU does not mix with the master's.
+//!
+//! Each slot is one worker connection with one thread, speaking the real protocol: a
+//! `Hello` with this build's true golden rollouts (so it passes the master's join check
+//! honestly), credit for `prefetch` batches like `poms-worker`, a result and one more credit
+//! per batch, and heartbeats. It "runs" a batch by waiting the sum of its policies'
+//! simulated rollout times. Its clock is virtual: a batch starts when the previous one
+//! ended (or when it arrived, if the slot was idle), so the timer's millisecond granularity
+//! does not add up across back-to-back batches.
+//!
+//! The child ends when its standard input closes, then prints one line:
+//! `STATS evaluations batches busy_seconds cpu_seconds` and one `BINS` line of busy
+//! slot-seconds per bin of `bin_ms` since the parent's origin (UNIX nanoseconds).
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use poms_proto::v1::workers_client::WorkersClient;
+use poms_proto::v1::{self, master_message, worker_message};
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+use tokio_stream::wrappers::ReceiverStream;
+
+use super::sim::{self, Distribution, Model};
+use super::timer::Timer;
+
+/// What the child was asked to run.
+#[derive(Debug, Clone)]
+pub struct ChildArgs {
+    pub url: String,
+    pub slots: usize,
+    pub model: Model,
+    pub prefetch: u32,
+    /// UNIX nanoseconds the busy-time bins count from.
+    pub origin_ns: u128,
+    pub bin_ms: u64,
+}
+
+#[derive(Default)]
+struct Totals {
+    evaluations: u64,
+    batches: u64,
+    busy: f64,
+    bins: Vec<f64>,
+}
+
+impl Totals {
+    /// Adds the busy interval `[start, end)` (seconds since the origin) to the bins of
+    /// `bin_seconds`, in whole nanoseconds so no bin edge is missed to rounding.
+    fn add(&mut self, start: f64, end: f64, bin_seconds: f64) {
+        self.busy += end - start;
+        let nanos = |t: f64| (t.max(0.0) * 1e9) as u64;
+        let (mut t, end, width) = (nanos(start), nanos(end), nanos(bin_seconds).max(1));
+        while t < end {
+            let bin = (t / width) as usize;
+            let bin_end = ((t / width + 1) * width).min(end);
+            if self.bins.len() <= bin {
+                self.bins.resize(bin + 1, 0.0);
+            }
+            self.bins[bin] += (bin_end - t) as f64 / 1e9;
+            t = bin_end;
+        }
+    }
+}
+
+fn message(kind: worker_message::Kind) -> v1::WorkerMessage {
+    v1::WorkerMessage { kind: Some(kind) }
+}
+
+/// Seconds since the origin of `instant`, through the offset between the two clocks.
+struct Clock {
+    instant: Instant,
+    origin_offset: f64,
+}
+
+impl Clock {
+    fn new(origin_ns: u128) -> Self {
+        let now_ns = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        Self {
+            instant: Instant::now(),
+            origin_offset: (now_ns as f64 - origin_ns as f64) / 1e9,
+        }
+    }
+
+    fn seconds(&self, at: Instant) -> f64 {
+        self.origin_offset + at.saturating_duration_since(self.instant).as_secs_f64()
+    }
+}
+
+async fn slot(
+    args: Arc<ChildArgs>,
+    index: usize,
+    distributions: Arc<std::collections::HashMap<poms_envs::EnvKind, Distribution>>,
+    totals: Arc<Mutex<Totals>>,
+    clock: Arc<Clock>,
+    timer: Timer,
+) -> Result<(), String> {
+    // As poms-worker dials: no Nagle delay on the small result and credit messages.
+    let channel = tonic::transport::Endpoint::from_shared(args.url.clone())
+        .map_err(|e| format!("slot {index}: {e}"))?
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .map_err(|e| format!("slot {index}: connect: {e}"))?;
+    let mut client = WorkersClient::new(channel)
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20);
+    let (tx, rx) = mpsc::channel(64);
+    let hello = poms_proto::wire::hello(
+        &format!("sim{index}"),
+        1,
+        env!("CARGO_PKG_VERSION"),
+        &poms_envs::golden::golden_rollouts(),
+    );
+    let _ = tx.send(message(worker_message::Kind::Hello(hello))).await;
+    let _ = tx
+        .send(message(worker_message::Kind::Credit(v1::Credit {
+            batches: args.prefetch,
+        })))
+        .await;
+    let mut inbound = client
+        .join(ReceiverStream::new(rx))
+        .await
+        .map_err(|e| format!("slot {index}: join refused: {e}"))?
+        .into_inner();
+    let bin_seconds = args.bin_ms as f64 / 1000.0;
+    // Batches accepted, each with the signal of the (virtual) time its last rollout ends.
+    let mut running: VecDeque<(tokio::sync::oneshot::Receiver<()>, v1::EvaluationResult)> =
+        VecDeque::new();
+    let mut free_at = Instant::now();
+    let mut heartbeat = tokio::time::interval(Duration::from_millis(500));
+    loop {
+        tokio::select! {
+            message = inbound.message() => match message {
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Batch(batch)) })) => {
+                    let (result, took) = answer(&batch, &distributions, args.model)?;
+                    let start = free_at.max(Instant::now());
+                    free_at = start + took;
+                    totals.lock().unwrap_or_else(|p| p.into_inner()).add(
+                        clock.seconds(start),
+                        clock.seconds(free_at),
+                        bin_seconds,
+                    );
+                    let done = timer.at(free_at.into_std());
+                    running.push_back((done, result));
+                }
+                Ok(Some(_)) => {}
+                Ok(None) | Err(_) => return Ok(()),
+            },
+            _ = async {
+                match running.front_mut() {
+                    Some((done, _)) => done.await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                if let Some((_, result)) = running.pop_front() {
+                    {
+                        let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
+                        totals.evaluations += result.evaluations.len() as u64;
+                        totals.batches += 1;
+                    }
+                    if tx.send(message(worker_message::Kind::Result(result))).await.is_err()
+                        || tx.send(message(worker_message::Kind::Credit(v1::Credit { batches: 1 }))).await.is_err()
+                    {
+                        return Ok(());
+                    }
+                }
+            }
+            _ = heartbeat.tick() => {
+                if tx.send(message(worker_message::Kind::Heartbeat(v1::Heartbeat {}))).await.is_err() {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+/// The simulated result of `batch` and how long the slot is busy with it.
+fn answer(
+    batch: &v1::EvaluationBatch,
+    distributions: &std::collections::HashMap<poms_envs::EnvKind, Distribution>,
+    model: Model,
+) -> Result<(v1::EvaluationResult, Duration), String> {
+    let env = poms_proto::wire::check_batch(batch)
+        .map_err(|e| format!("batch {}: {e}", batch.batch_id))?;
+    let distribution = distributions
+        .get(&env.kind)
+        .ok_or_else(|| format!("no measured rollout times for {}", env.kind))?;
+    let values = poms_proto::unpack_f32(&batch.params, batch.count as usize * env.param_count())
+        .map_err(|e| format!("batch {}: {e}", batch.batch_id))?;
+    let mut took = Duration::ZERO;
+    let evaluations = values
+        .chunks_exact(env.param_count().max(1))
+        .map(|policy| {
+            let (evaluation, duration) = sim::simulate(&env, distribution, model, policy);
+            took += duration;
+            poms_proto::wire::evaluation_to_wire(&evaluation)
+        })
+        .collect();
+    Ok((
+        v1::EvaluationResult {
+            batch_id: batch.batch_id,
+            experiment_id: batch.experiment_id.clone(),
+            evaluations,
+        },
+        took,
+    ))
+}
+
+/// CPU seconds this process has used (user + system), from `/proc/self/stat`.
+pub fn process_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // Fields after the command name (which may hold spaces) start after the last ')'.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, rest)| rest) else {
+        return f64::NAN;
+    };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the whole line: 11 and 12 after the name.
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// The child process's main: runs the slots until standard input closes.
+pub fn child_main(args: ChildArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let distributions = Arc::new(sim::load_all(&sim::data_dir())?);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let args = Arc::new(args);
+    let totals = Arc::new(Mutex::new(Totals::default()));
+    let clock = Arc::new(Clock::new(args.origin_ns));
+    let timer = Timer::start()?;
+    for index in 0..args.slots {
+        let (args, distributions, totals, clock, timer) = (
+            Arc::clone(&args),
+            Arc::clone(&distributions),
+            Arc::clone(&totals),
+            Arc::clone(&clock),
+            timer.clone(),
+        );
+        runtime.spawn(async move {
+            if let Err(problem) = slot(args, index, distributions, totals, clock, timer).await {
+                eprintln!("{problem}");
+            }
+        });
+    }
+    // The parent closes our standard input when the measurement is over.
+    let mut sink = String::new();
+    while std::io::stdin().read_line(&mut sink).is_ok_and(|n| n > 0) {
+        sink.clear();
+    }
+    runtime.shutdown_timeout(Duration::from_millis(200));
+    let totals = totals.lock().unwrap_or_else(|p| p.into_inner());
+    println!(
+        "STATS {} {} {:.6} {:.3}",
+        totals.evaluations,
+        totals.batches,
+        totals.busy,
+        process_cpu_seconds()
+    );
+    let bins: Vec<String> = totals.bins.iter().map(|b| format!("{b:.4}")).collect();
+    println!("BINS {}", bins.join(" "));
+    Ok(())
+}
