@@ -84,6 +84,19 @@ pub trait Observer {
     ) -> Result<(), ObserverError>;
 }
 
+/// The observer that records nothing: for runs whose results folder is all one wants.
+impl Observer for () {
+    fn iteration(
+        &mut self,
+        _: &IterationRecord,
+        _: &[Candidate],
+        _: &[Insertion],
+        _: &GridArchive,
+    ) -> Result<(), ObserverError> {
+        Ok(())
+    }
+}
+
 /// An observer's failure (a full disk, say); it stops the run.
 pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
 

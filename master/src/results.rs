@@ -465,24 +465,11 @@ mod tests {
     use crate::config::Algo;
     use crate::evaluator::LocalPool;
 
-    struct Quiet;
-    impl Observer for Quiet {
-        fn iteration(
-            &mut self,
-            _: &IterationRecord,
-            _: &[Candidate],
-            _: &[Insertion],
-            _: &GridArchive,
-        ) -> Result<(), ObserverError> {
-            Ok(())
-        }
-    }
-
     fn run_small(dir: &Path) {
         let spec = ExperimentSpec::tiny(Algo::MapeIso, 200, 3, 2);
         prepare_dir(dir, false).expect("prepared");
         let mut experiment = Experiment::new(spec).expect("valid");
-        run_into(&mut experiment, &mut LocalPool::new(1), dir, &mut Quiet).expect("runs");
+        run_into(&mut experiment, &mut LocalPool::new(1), dir, &mut ()).expect("runs");
     }
 
     #[test]

@@ -16,11 +16,9 @@
 use std::time::{Duration, Instant};
 
 use poms_envs::{EnvSpec, Evaluation};
-use poms_master::archive::{GridArchive, Insertion};
 use poms_master::config::ExperimentSpec;
-use poms_master::driver::{Experiment, IterationRecord, Observer, ObserverError};
+use poms_master::driver::Experiment;
 use poms_master::evaluator::{Evaluator, EvaluatorError};
-use poms_master::operators::Candidate;
 
 use super::sim::{self, Distribution, Model};
 
@@ -49,20 +47,6 @@ impl Evaluator for Instantly<'_> {
             .unzip();
         self.batches.push((asked, Instant::now(), times));
         Ok(evaluations)
-    }
-}
-
-struct Quiet;
-
-impl Observer for Quiet {
-    fn iteration(
-        &mut self,
-        _: &IterationRecord,
-        _: &[Candidate],
-        _: &[Insertion],
-        _: &GridArchive,
-    ) -> Result<(), ObserverError> {
-        Ok(())
     }
 }
 
@@ -123,7 +107,7 @@ pub fn embedded(
     let mut experiment = Experiment::new(spec.clone())?;
     let cpu_before = super::slots::process_cpu_seconds();
     let started = Instant::now();
-    poms_master::results::run_into(&mut experiment, &mut evaluator, &run, &mut Quiet)?;
+    poms_master::results::run_into(&mut experiment, &mut evaluator, &run, &mut ())?;
     let wall = started.elapsed();
     let cpu = super::slots::process_cpu_seconds() - cpu_before;
     let answering: Duration = evaluator
