@@ -3,8 +3,9 @@
 //!
 //! Flow control is credit based: the worker grants `prefetch` batches at the start and one
 //! more with every result, so it never holds more than `prefetch` batches. Batches are
-//! evaluated one at a time on `threads` threads, off the async runtime, while the runtime
-//! keeps heartbeats flowing. On shutdown the worker grants no more credit, finishes the
+//! evaluated off the async runtime (which keeps heartbeats flowing) on the worker's
+//! `threads` threads, several side by side when they are small: each takes as many threads
+//! as it has policies, up to all of them. On shutdown the worker grants no more credit, finishes the
 //! batches it holds, sends their results and closes its stream; the master re-queues
 //! anything still outstanding.
 
@@ -14,7 +15,8 @@ use std::time::Duration;
 
 use poms_proto::v1::workers_client::WorkersClient;
 use poms_proto::v1::{self, master_message, worker_message};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{Semaphore, mpsc, watch};
+use tokio::task::JoinSet;
 use tokio::time::{Instant, interval, sleep, timeout};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
@@ -31,7 +33,7 @@ pub struct WorkerConfig {
     pub worker_id: String,
     /// Rollout threads.
     pub threads: usize,
-    /// Most batches held at once (one evaluating, the rest waiting); at most
+    /// Most batches held at once (evaluating or waiting); at most
     /// [`poms_proto::MAX_WORKER_CREDIT`] (larger values are clamped to it).
     pub prefetch: u32,
     /// Bearer token, if the master requires one.
@@ -275,41 +277,109 @@ async fn session(
 }
 
 /// Evaluates batches one at a time, in arrival order, and sends each result back.
+/// Evaluates the batches that arrive; see [`compute_loop_with`].
 async fn compute_loop(
-    mut work: mpsc::UnboundedReceiver<v1::EvaluationBatch>,
+    work: mpsc::UnboundedReceiver<v1::EvaluationBatch>,
     outbox: mpsc::Sender<v1::WorkerMessage>,
     threads: usize,
     draining: Arc<AtomicBool>,
     stats: Arc<Mutex<WorkerStats>>,
 ) -> Result<(), WorkerError> {
-    while let Some(batch) = work.recv().await {
-        if draining.load(Ordering::SeqCst) && outbox.is_closed() {
-            break;
-        }
-        let result = tokio::task::spawn_blocking(move || evaluate(batch, threads))
-            .await
-            .map_err(|e| WorkerError::Incompatible(format!("evaluation task failed: {e}")))??;
-        let policies = result.evaluations.len() as u64;
-        if outbox
-            .send(send_kind(worker_message::Kind::Result(result)))
-            .await
-            .is_err()
-        {
-            break;
-        }
-        {
-            let mut stats = stats.lock().unwrap_or_else(|p| p.into_inner());
-            stats.batches += 1;
-            stats.policies += policies;
-        }
-        if !draining.load(Ordering::SeqCst) {
-            let credit = send_kind(worker_message::Kind::Credit(v1::Credit { batches: 1 }));
-            if outbox.send(credit).await.is_err() {
-                break;
+    compute_loop_with(work, outbox, threads, draining, stats, evaluate).await
+}
+
+/// Evaluates the batches that arrive with `evaluate`, each on as many of the `threads` as
+/// it has policies (at least one), so small batches run side by side: a master with
+/// hundreds of threads connected cuts one-policy chunks, and an 8-thread worker then runs
+/// eight at once instead of one. Each result goes back when its batch is done, with one
+/// more credit unless draining; the master matches results by batch id, so their order
+/// does not matter. Returns once `work` closes and every batch taken has been answered,
+/// or at the first evaluation that fails.
+async fn compute_loop_with<F>(
+    mut work: mpsc::UnboundedReceiver<v1::EvaluationBatch>,
+    outbox: mpsc::Sender<v1::WorkerMessage>,
+    threads: usize,
+    draining: Arc<AtomicBool>,
+    stats: Arc<Mutex<WorkerStats>>,
+    evaluate: F,
+) -> Result<(), WorkerError>
+where
+    F: Fn(v1::EvaluationBatch, usize) -> Result<v1::EvaluationResult, WorkerError>
+        + Copy
+        + Send
+        + 'static,
+{
+    let threads = threads.max(1);
+    let free_threads = Arc::new(Semaphore::new(threads));
+    let mut running: JoinSet<Result<(), WorkerError>> = JoinSet::new();
+    let mut outcome = Ok(());
+    loop {
+        tokio::select! {
+            Some(done) = running.join_next(), if !running.is_empty() => {
+                if let Err(e) = flatten(done) {
+                    outcome = Err(e);
+                    break;
+                }
+            }
+            batch = work.recv() => {
+                let Some(batch) = batch else { break };
+                if draining.load(Ordering::SeqCst) && outbox.is_closed() {
+                    break;
+                }
+                let share = (batch.count as usize).clamp(1, threads);
+                let permits = u32::try_from(share).unwrap_or(u32::MAX);
+                let Ok(permit) = Arc::clone(&free_threads).acquire_many_owned(permits).await else {
+                    break; // never closed
+                };
+                let (outbox, draining, stats) =
+                    (outbox.clone(), Arc::clone(&draining), Arc::clone(&stats));
+                running.spawn(async move {
+                    let result = tokio::task::spawn_blocking(move || evaluate(batch, share))
+                        .await
+                        .map_err(|e| {
+                            WorkerError::Incompatible(format!("evaluation task failed: {e}"))
+                        })??;
+                    drop(permit);
+                    let policies = result.evaluations.len() as u64;
+                    if outbox
+                        .send(send_kind(worker_message::Kind::Result(result)))
+                        .await
+                        .is_err()
+                    {
+                        return Ok(()); // the stream is going away; the session ends it
+                    }
+                    {
+                        let mut stats = stats.lock().unwrap_or_else(|p| p.into_inner());
+                        stats.batches += 1;
+                        stats.policies += policies;
+                    }
+                    if !draining.load(Ordering::SeqCst) {
+                        let credit =
+                            send_kind(worker_message::Kind::Credit(v1::Credit { batches: 1 }));
+                        let _ = outbox.send(credit).await;
+                    }
+                    Ok(())
+                });
             }
         }
     }
-    Ok(())
+    // What was taken is answered before the loop ends (a draining worker finishes its
+    // batches); after a failure the rest are only waited for.
+    while let Some(done) = running.join_next().await {
+        if let Err(e) = flatten(done)
+            && outcome.is_ok()
+        {
+            outcome = Err(e);
+        }
+    }
+    outcome
+}
+
+/// A finished evaluation task's outcome, a panic in it counted as a failure.
+fn flatten(
+    done: Result<Result<(), WorkerError>, tokio::task::JoinError>,
+) -> Result<(), WorkerError> {
+    done.map_err(|e| WorkerError::Incompatible(format!("evaluation task failed: {e}")))?
 }
 
 /// Runs one batch. A batch this build cannot run as its header describes it (an unknown
@@ -350,6 +420,85 @@ fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What the fake evaluator saw: batches in flight now, the most at once, the thread
+    /// shares it was given.
+    static SEEN: Mutex<(usize, usize, Vec<usize>)> = Mutex::new((0, 0, Vec::new()));
+    static CHANGED: std::sync::Condvar = std::sync::Condvar::new();
+
+    /// Holds each batch until `count` batches are in flight at once (or 10 s pass), so
+    /// only batches that run side by side all get through quickly.
+    fn side_by_side(
+        batch: v1::EvaluationBatch,
+        share: usize,
+    ) -> Result<v1::EvaluationResult, WorkerError> {
+        let mut seen = SEEN.lock().unwrap_or_else(|p| p.into_inner());
+        seen.0 += 1;
+        seen.1 = seen.1.max(seen.0);
+        seen.2.push(share);
+        CHANGED.notify_all();
+        let want = batch.task_seed as usize;
+        let (mut seen, _) = CHANGED
+            .wait_timeout_while(seen, Duration::from_secs(10), |s| s.1 < want)
+            .unwrap_or_else(|p| p.into_inner());
+        seen.0 -= 1;
+        Ok(v1::EvaluationResult {
+            batch_id: batch.batch_id,
+            experiment_id: batch.experiment_id,
+            evaluations: Vec::new(),
+        })
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn small_batches_run_side_by_side_on_the_worker_s_threads() {
+        let (work_tx, work_rx) = mpsc::unbounded_channel();
+        let (outbox, mut sent) = mpsc::channel(64);
+        // Four one-policy batches on four threads: all four at once. `task_seed` tells
+        // the fake evaluator how many to wait for.
+        for id in 0..4 {
+            let mut one = batch(1, 1, 4);
+            one.batch_id = id;
+            one.task_seed = 4;
+            work_tx.send(one).expect("queued");
+        }
+        // Then a batch bigger than the worker: all four threads.
+        let mut big = batch(10, 1, 40);
+        big.batch_id = 9;
+        big.task_seed = 0;
+        work_tx.send(big).expect("queued");
+        drop(work_tx);
+        let stats = Arc::new(Mutex::new(WorkerStats::default()));
+        let done = compute_loop_with(
+            work_rx,
+            outbox,
+            4,
+            Arc::new(AtomicBool::new(false)),
+            Arc::clone(&stats),
+            side_by_side,
+        )
+        .await;
+        assert!(done.is_ok(), "{done:?}");
+        let seen = SEEN.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        assert_eq!(seen.1, 4, "four one-policy batches ran at once");
+        assert_eq!(seen.2.iter().filter(|s| **s == 1).count(), 4);
+        assert_eq!(
+            seen.2.last(),
+            Some(&4),
+            "a 10-policy batch takes all 4 threads"
+        );
+        let (mut results, mut credits) = (Vec::new(), 0);
+        while let Ok(message) = sent.try_recv() {
+            match message.kind {
+                Some(worker_message::Kind::Result(r)) => results.push(r.batch_id),
+                Some(worker_message::Kind::Credit(c)) => credits += c.batches,
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        results.sort_unstable();
+        assert_eq!(results, vec![0, 1, 2, 3, 9], "each batch answered once");
+        assert_eq!(credits, 5, "one credit per result");
+        assert_eq!(read(&stats).batches, 5);
+    }
 
     #[test]
     fn a_silent_master_is_waited_for_as_long_as_it_waits_for_us() {

@@ -23,10 +23,10 @@ struct Args {
     /// Name in the master's logs [default: HOSTNAME-PID].
     #[arg(long, env = "POMS_WORKER_ID")]
     id: Option<String>,
-    /// Batches held at once (one evaluating, the rest queued); a master lets a worker
-    /// hold at most 16, so larger values are clamped.
-    #[arg(long, default_value_t = 2)]
-    prefetch: u32,
+    /// Batches held at once (evaluating or queued) [default: 2 per thread, at most 16];
+    /// a master lets a worker hold at most 16, so larger values are clamped.
+    #[arg(long)]
+    prefetch: Option<u32>,
     /// PEM CA certificate to trust for a TLS master.
     #[arg(long, env = "POMS_TLS_CA")]
     tls_ca: Option<std::path::PathBuf>,
@@ -94,7 +94,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         master: args.master.clone(),
         worker_id,
         threads,
-        prefetch: args.prefetch.max(1),
+        // Small batches run side by side, one thread each (see `client`): two per thread
+        // keeps every thread fed while a result makes its round trip.
+        prefetch: args
+            .prefetch
+            .unwrap_or_else(|| u32::try_from(threads.saturating_mul(2)).unwrap_or(u32::MAX))
+            .clamp(1, poms_proto::MAX_WORKER_CREDIT),
         token: args.token.clone(),
         tls_ca,
         max_backoff,
