@@ -345,26 +345,13 @@ impl Dispatcher {
     ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
         let size = chunk_size.max(1);
         let sizes: Vec<usize> = policies.chunks(size).map(<[Vec<f32>]>::len).collect();
-        self.submit_sizes(experiment_id, env, task_seed, policies, &sizes, mark)
+        self.queue_request(experiment_id, env, task_seed, policies, &sizes, mark, false)
     }
 
     /// [`Dispatcher::submit`] in chunks of the given sizes, in order (they must add up to
-    /// the number of policies; a shortfall leaves the last policies out, an excess is cut).
-    /// The chunks are queued in that order, so the first sizes go out first.
-    pub fn submit_sizes(
-        &self,
-        experiment_id: &str,
-        env: &EnvSpec,
-        task_seed: u64,
-        policies: &[Vec<f32>],
-        sizes: &[usize],
-        mark: u64,
-    ) -> (Vec<u64>, mpsc::Receiver<ChunkOutcome>) {
-        self.queue_request(experiment_id, env, task_seed, policies, sizes, mark, false)
-    }
-
-    /// [`Dispatcher::submit_sizes`], the replies held until every chunk is answered (or
-    /// one fails) and then delivered together: for an evaluator that needs them all.
+    /// the number of policies; a shortfall leaves the last policies out, an excess is
+    /// cut), the replies held until every chunk is answered (or one fails) and then
+    /// delivered together: for an evaluator that needs them all.
     pub fn submit_gathered(
         &self,
         experiment_id: &str,
