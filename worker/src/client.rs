@@ -336,9 +336,7 @@ where
                 running.spawn(async move {
                     let result = tokio::task::spawn_blocking(move || evaluate(batch, share))
                         .await
-                        .map_err(|e| {
-                            WorkerError::Incompatible(format!("evaluation task failed: {e}"))
-                        })??;
+                        .map_err(task_failed)??;
                     drop(permit);
                     let policies = result.evaluations.len() as u64;
                     if outbox
@@ -379,7 +377,12 @@ where
 fn flatten(
     done: Result<Result<(), WorkerError>, tokio::task::JoinError>,
 ) -> Result<(), WorkerError> {
-    done.map_err(|e| WorkerError::Incompatible(format!("evaluation task failed: {e}")))?
+    done.map_err(task_failed)?
+}
+
+/// An evaluation task that panicked or was cancelled.
+fn task_failed(e: tokio::task::JoinError) -> WorkerError {
+    WorkerError::Incompatible(format!("evaluation task failed: {e}"))
 }
 
 /// Runs one batch. A batch this build cannot run as its header describes it (an unknown
