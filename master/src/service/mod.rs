@@ -32,8 +32,8 @@ use std::time::Duration;
 
 use poms_proto::v1;
 use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 
 use self::auth::RequireToken;
@@ -285,7 +285,12 @@ pub async fn serve_with_dispatcher(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
 
-    let mut server = Server::builder().tcp_nodelay(true);
+    // `serve_with_incoming*` ignores the builder's `tcp_nodelay`: the accepted sockets
+    // must get it themselves. Without it, Nagle held a batch behind the previous
+    // message's delayed ACK (~40 ms on Linux) and one experiment's iterations on 16–32
+    // workers took 3× their rollouts.
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let mut server = Server::builder();
     if let Some((cert, key)) = &config.tls {
         server =
             server.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
@@ -296,7 +301,7 @@ pub async fn serve_with_dispatcher(
         .add_service(reflection_v1alpha)
         .add_service(InterceptedService::new(workers, check.clone()))
         .add_service(InterceptedService::new(experiments, check))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(incoming, shutdown)
         .await?;
     Ok(())
 }
