@@ -12,9 +12,12 @@ pub struct PackingError {
 
 /// Appends `values` to `out` as little-endian f32 bytes.
 pub fn pack_f32(values: &[f32], out: &mut Vec<u8>) {
-    out.reserve(values.len() * 4);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
+    // Sized once, then filled in place: a tight loop the compiler vectorises (extending
+    // four bytes at a time checked the capacity for every value).
+    let start = out.len();
+    out.resize(start + values.len() * 4, 0);
+    for (bytes, v) in out[start..].chunks_exact_mut(4).zip(values) {
+        bytes.copy_from_slice(&v.to_le_bytes());
     }
 }
 

@@ -55,6 +55,10 @@ pub struct ServeArgs {
     /// answer, so results stay those of the embedded run.
     #[arg(long, default_value_t = poms_master::service::DEFAULT_VERIFY_SHARE)]
     verify_share: f64,
+    /// Cores all experiments' autoencoder refits may keep busy at once (0 = every core of
+    /// this machine). A refit waits for a core rather than crowd the worker streams out.
+    #[arg(long, default_value_t = 0)]
+    refit_threads: usize,
     #[command(flatten)]
     memory: super::run::MemoryArgs,
 }
@@ -106,6 +110,10 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
         max_memory: args.memory.budget(),
     };
     config.validate()?;
+    if args.refit_threads > 0 {
+        // Nothing has refit yet: the budget is unset until the first experiment trains.
+        poms_master::manifold::cores::set_refit_cores(args.refit_threads);
+    }
     std::fs::create_dir_all(&args.results)
         .with_context(|| format!("creating {}", args.results.display()))?;
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

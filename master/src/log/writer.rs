@@ -171,6 +171,9 @@ impl LogWriter {
         let handle = file.try_clone().map_err(io)?;
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
+            // Level 1: the records are mostly float parameters, which zstd's default level
+            // (3) shrank only 0.3% more, at ~11% of a busy master's CPU (sweep profile).
+            .compression_level(1)
             .compression_threads(0)
             .profile("poms")
             .create(BufWriter::new(file))?;

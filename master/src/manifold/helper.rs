@@ -4,12 +4,16 @@
 //! free. One helper thread lives for the whole refit (a spawn costs ~0.1 ms on the VM
 //! measured, a third of a minibatch step) and takes pieces through a channel. Both sides
 //! spin for up to [`SPIN`] before they sleep: the pieces come every few hundred
-//! microseconds, and waking a sleeping vCPU took 0.1–0.4 ms there. If the thread cannot be
-//! started the caller computes every piece itself; results never depend on the helper.
+//! microseconds, and waking a sleeping vCPU took 0.1–0.4 ms there. Spinning pays only on a
+//! core of its own, so a refit starts its helper only on a spare core of the process's
+//! refit budget ([`super::cores`]). Without a helper (no spare core, or the OS refuses a
+//! thread) the caller computes every piece itself; results never depend on the helper.
 
 use std::sync::mpsc::{self, TryRecvError};
 use std::thread::{self, Scope};
 use std::time::{Duration, Instant};
+
+use super::cores::Core;
 
 /// How long a side busy-waits for the other before it blocks.
 pub const SPIN: Duration = Duration::from_millis(2);
@@ -50,10 +54,24 @@ fn receive<T>(inbox: &mpsc::Receiver<T>) -> Option<T> {
 impl<'scope> Helper<'scope> {
     /// Starts the helper thread in `scope` (or none, if the OS refuses one).
     pub fn start<'env>(scope: &'scope Scope<'scope, 'env>) -> Self {
+        Self::spawn(scope, None)
+    }
+
+    /// Starts the helper thread on `core`, which it gives back when it ends; without a
+    /// core, no thread: the caller computes every piece itself (and nobody spins).
+    pub fn start_on<'env>(scope: &'scope Scope<'scope, 'env>, core: Option<Core<'static>>) -> Self {
+        match core {
+            Some(core) => Self::spawn(scope, Some(core)),
+            None => Self { jobs: None },
+        }
+    }
+
+    fn spawn<'env>(scope: &'scope Scope<'scope, 'env>, core: Option<Core<'static>>) -> Self {
         let (jobs, inbox) = mpsc::channel::<Job<'scope>>();
         let started = thread::Builder::new()
             .name("poms-refit-helper".into())
             .spawn_scoped(scope, move || {
+                let _core = core;
                 while let Some(job) = receive(&inbox) {
                     job();
                 }

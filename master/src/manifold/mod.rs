@@ -5,6 +5,7 @@
 //! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
 //! - [`backprop`]: a minibatch's loss and gradients as burn's autodiff computes them, for
 //!   [`train`], on one thread or split over two ([`helper`]) with the same bits;
+//! - [`cores`]: the cores all of a process's refits share, so they never oversubscribe it;
 //! - [`pca`]: the linear alternative with the same interface;
 //! - [`linalg`]: Cholesky with a documented jitter and friends;
 //! - here: the [`Manifold`] interface and the Jacobian-scaled latent sampling of PoMS.
@@ -23,6 +24,7 @@
 pub mod adam;
 pub mod autoencoder;
 pub mod backprop;
+pub mod cores;
 pub mod helper;
 pub mod linalg;
 pub mod pca;

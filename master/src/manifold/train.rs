@@ -24,6 +24,7 @@ use ndarray::Array2;
 use super::adam::Adam;
 use super::autoencoder::{Autoencoder, Dense};
 use super::backprop::{loss_and_gradients_on_two, mean_loss_on_two};
+use super::cores::refit_cores;
 use super::helper::Helper;
 use crate::rng::ChaCha8Rng;
 
@@ -327,8 +328,10 @@ pub fn train_watched(
     let mut curve = Vec::new();
     let mut train_curve = Vec::new();
     let mut epochs = 0;
+    let cores = refit_cores();
+    let _own_core = cores.take();
     std::thread::scope(|scope| {
-        let helper = Helper::start(scope);
+        let helper = Helper::start_on(scope, cores.take_spare());
         while epochs < config.max_epochs {
             shuffle(&mut train_rows, rng);
             let mut epoch_loss = 0.0;
