@@ -26,7 +26,7 @@
 //! [`verification`]: super::verification
 
 use std::cmp::Reverse;
-use std::collections::{BTreeMap, BinaryHeap, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap, HashMap, HashSet, VecDeque};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, Weak};
 
@@ -136,6 +136,9 @@ struct State {
     queue: VecDeque<u64>,
     chunks: HashMap<u64, Chunk>,
     workers: BTreeMap<WorkerId, Worker>,
+    /// The workers with credit left: all that `pump` looks at. With hundreds of workers
+    /// busy, a few at a time have credit, and every result and grant pumps.
+    with_credit: BTreeSet<WorkerId>,
     counters: Counters,
     selector: Selector,
     /// Where the master's own evaluations for verification go; `None` without verification.
@@ -516,6 +519,11 @@ impl Dispatcher {
                 credits: w.credits,
                 capped: asked > room,
             };
+            if w.credits > 0 {
+                state.with_credit.insert(worker);
+            } else {
+                state.with_credit.remove(&worker);
+            }
         }
         pump(&mut state);
         grant
@@ -528,6 +536,7 @@ impl Dispatcher {
         let Some(gone) = state.workers.remove(&worker) else {
             return 0;
         };
+        state.with_credit.remove(&worker);
         let mut held: Vec<u64> = gone.holding.into_iter().collect();
         held.sort_unstable_by(|a, b| b.cmp(a));
         for id in &held {
@@ -929,10 +938,9 @@ fn pump(state: &mut State) {
         return;
     }
     let mut ready: BinaryHeap<(u32, Reverse<WorkerId>)> = state
-        .workers
+        .with_credit
         .iter()
-        .filter(|(_, w)| w.credits > 0)
-        .map(|(id, w)| (w.credits, Reverse(*id)))
+        .filter_map(|id| state.workers.get(id).map(|w| (w.credits, Reverse(*id))))
         .collect();
     while !state.queue.is_empty() {
         let Some((_, Reverse(worker_id))) = ready.pop() else {
@@ -981,6 +989,7 @@ fn pump(state: &mut State) {
         if worker.outbox.send(message).is_err() {
             // The stream is going away; its handler will remove the worker. Keep the chunk.
             worker.credits = 0;
+            state.with_credit.remove(&worker_id);
             state.queue.insert(position, batch_id);
             continue;
         }
@@ -990,6 +999,8 @@ fn pump(state: &mut State) {
         state.counters.sent += 1;
         if worker.credits > 0 {
             ready.push((worker.credits, Reverse(worker_id)));
+        } else {
+            state.with_credit.remove(&worker_id);
         }
     }
 }
