@@ -5,11 +5,15 @@
 //!   loops of 100 iterations of 200 children, a refit before each loop), from 1 to 512
 //!   slots, with the bound its synchronous schedule sets (see `scale/bound.rs`) beside the
 //!   measured utilisation;
-//! - `sweep`: 40 experiments at once (the 8 algorithms × seeds 1–5), up to 512 slots;
+//! - `sweep`: 40 experiments at once (the 8 algorithms × seeds 1–5) of 4,000 evaluations,
+//!   rollouts ×20, from 64 to 512 slots: where the master runs out of CPU;
+//! - `paper-sweep`: the same 40 at 20,000 evaluations each (one loop of the paper's 100
+//!   iterations after the initial 2,000: the paper's refit density), rollouts ×100, on 512
+//!   slots: a sweep whose demand fits the master's CPU on this machine;
 //! - `measure [ENV...]`: re-measures the rollout-time distributions the slots draw from,
 //!   into `benches/data/rollout_times/ENV.csv` (not run by default).
 //!
-//! `single` and `sweep` run by default. Each point is a real master in this process
+//! `single`, `sweep` and `paper-sweep` run by default. Each point is a real master in this process
 //! (dispatcher, worker streams, Experiments API, experiment threads, results folders and
 //! MCAP logs on a temporary folder) and `S` simulated slots in a child process (this bench
 //! re-executed with a hidden `--slots-child`, so the master's CPU figure is its own),
@@ -47,6 +51,8 @@
 //!   docs/benchmarks.md, "Scale (simulated workers)");
 //! - POMS_BENCH_LOOPS: loops after the initial population in `single` (default 2);
 //! - POMS_BENCH_SWEEP_EVALS: each sweep experiment's budget (default 4,000);
+//! - POMS_BENCH_PAPER_SWEEP_SLOTS / _EVALS / _TIME_SCALE: the same for `paper-sweep`
+//!   (defaults 512, 20,000, 100);
 //! - POMS_BENCH_SCHEDULE: the AE schedule of the manifold methods (default fast);
 //! - POMS_BENCH_REACH: cells a simulated descriptor can land in (default 1,500);
 //! - POMS_BENCH_PREFETCH: batches a slot holds (default 2, as `poms-worker`);
@@ -134,7 +140,7 @@ fn main() -> Result<(), Error> {
     if positional.first().map(String::as_str) == Some("measure") {
         return measure::run(&sim::data_dir(), &positional[1..]);
     }
-    let sections = mode::sections(&["single", "sweep"]);
+    let sections = mode::sections(&["single", "sweep", "paper-sweep"]);
     let smoke = mode::Mode::detect() == mode::Mode::Smoke;
     let env: EnvKind = knob::<String>("POMS_BENCH_ENV", "striker2d".into())?.parse()?;
     let schedule: TrainSchedule =
@@ -190,7 +196,20 @@ fn main() -> Result<(), Error> {
         single(&settings, distribution, &mut csv, &mut lines)?;
     }
     if sections.contains(&"sweep") {
-        sweep(&settings, &mut csv, &mut lines)?;
+        sweep(
+            &settings,
+            &SweepCase::short(&settings)?,
+            &mut csv,
+            &mut lines,
+        )?;
+    }
+    if sections.contains(&"paper-sweep") {
+        sweep(
+            &settings,
+            &SweepCase::paper(&settings)?,
+            &mut csv,
+            &mut lines,
+        )?;
     }
     std::fs::create_dir_all(&settings.out)?;
     let mut file = std::fs::File::create(settings.out.join("scale.csv"))?;
@@ -398,25 +417,78 @@ fn single(
     Ok(())
 }
 
+/// One sweep scenario: the 40 experiments at some budget and rollout speed.
+struct SweepCase {
+    /// Scenario name in the table and CSV.
+    name: &'static str,
+    /// Each experiment's budget.
+    evals: u64,
+    model: sim::Model,
+    slots: Vec<usize>,
+    /// First plot colour of its two lines.
+    colour: usize,
+}
+
+impl SweepCase {
+    /// `sweep`: a short budget (4,000) at rollouts ×20, from 64 to 512 slots.
+    fn short(settings: &Settings) -> Result<Self, Error> {
+        Ok(Self {
+            name: "sweep",
+            evals: if settings.smoke {
+                200
+            } else {
+                knob("POMS_BENCH_SWEEP_EVALS", 4000)?
+            },
+            model: settings.sweep_model,
+            slots: slot_list(
+                "POMS_BENCH_SWEEP_SLOTS",
+                if settings.smoke {
+                    &[1, 8]
+                } else {
+                    &[64, 128, 256, 512]
+                },
+            )?,
+            colour: 1,
+        })
+    }
+
+    /// `paper-sweep`: 20,000 evaluations each (2,000 initial, then one loop of the paper's
+    /// 100 iterations: the paper's refit density) at rollouts ×100, on 512 slots.
+    fn paper(settings: &Settings) -> Result<Self, Error> {
+        Ok(Self {
+            name: "paper-sweep",
+            evals: if settings.smoke {
+                200
+            } else {
+                knob("POMS_BENCH_PAPER_SWEEP_EVALS", 20_000)?
+            },
+            model: sim::Model {
+                time_scale: if settings.smoke {
+                    1.0
+                } else {
+                    knob("POMS_BENCH_PAPER_SWEEP_TIME_SCALE", 100.0)?
+                },
+                reach: settings.model.reach,
+            },
+            slots: slot_list(
+                "POMS_BENCH_PAPER_SWEEP_SLOTS",
+                if settings.smoke { &[8] } else { &[512] },
+            )?,
+            colour: 4,
+        })
+    }
+}
+
 fn sweep(
     settings: &Settings,
+    case: &SweepCase,
     csv: &mut Vec<String>,
     lines: &mut Vec<plot::Line>,
 ) -> Result<(), Error> {
     let (seeds, slots, evals, initial) = if settings.smoke {
-        (
-            1..=1,
-            slot_list("POMS_BENCH_SWEEP_SLOTS", &[1, 8])?,
-            200,
-            100,
-        )
+        (1..=1, &case.slots, case.evals, 100)
     } else {
-        (
-            1..=5,
-            slot_list("POMS_BENCH_SWEEP_SLOTS", &[64, 128, 256, 512])?,
-            knob("POMS_BENCH_SWEEP_EVALS", 4000)?,
-            2000,
-        )
+        (1..=5, &case.slots, case.evals, 2000)
     };
     let mut specs = Vec::new();
     for seed in seeds {
@@ -440,63 +512,57 @@ fn sweep(
     let seeds = specs.len() / Algo::ALL.len();
     let mut own_cpu = 0.0;
     for spec in specs.iter().filter(|s| s.seed == 1) {
-        own_cpu += bound::embedded(spec, distribution, settings.sweep_model)?.cpu * seeds as f64;
+        own_cpu += bound::embedded(spec, distribution, case.model)?.cpu * seeds as f64;
     }
     let budget: u64 = specs.iter().map(|s| s.evals).sum();
     let own = 1e6 * own_cpu / budget as f64;
     println!(
-        "\nsweep: {} experiments of {evals} evaluations; the algorithms' own work embedded (seed 1 of each, × {seeds}): {own:.1} µs CPU per evaluation",
-        specs.len()
+        "\n{}: {} experiments of {evals} evaluations, rollouts ×{}; the algorithms' own work embedded (seed 1 of each, × {seeds}): {own:.1} µs CPU per evaluation",
+        case.name,
+        specs.len(),
+        case.model.time_scale
     );
     println!("{TABLE_HEADER}");
     let (mut whole, mut steady) = (Vec::new(), Vec::new());
     let mut reference = None;
-    for &s in &slots {
-        let point = run::measure(
-            &specs,
-            s,
-            settings.sweep_model,
-            settings.prefetch,
-            settings.max_chunk,
-        )?;
+    for &s in slots {
+        let point = run::measure(&specs, s, case.model, settings.prefetch, settings.max_chunk)?;
         check(&point, &specs)?;
         match &reference {
             None => reference = Some(point.digests.clone()),
             Some(digests) if *digests != point.digests => {
                 return Err(format!(
-                    "{s} slots: the sweep's results differ from those at {} slots",
-                    slots[0]
+                    "{}, {s} slots: the sweep's results differ from those at {} slots",
+                    case.name, slots[0]
                 )
                 .into());
             }
             Some(_) => {}
         }
-        row("sweep", &point, None, None);
+        row(case.name, &point, None, None);
         println!(
             "|  | | | | service (master − algorithms' own): {:.1} µs CPU per evaluation | | | |",
             point.cpu_per_evaluation() - own
         );
-        csv.push(run::csv_row("sweep", &point, None, None));
+        csv.push(run::csv_row(case.name, &point, None, None));
         whole.push((s, point.utilisation()));
         steady.push((s, point.steady_utilisation()));
     }
     lines.push(plot::Line {
         label: format!(
-            "sweep of {} experiments (rollouts ×{}), until the first ends",
+            "{}: {} experiments of {evals} (rollouts ×{}), until the first ends",
+            case.name,
             specs.len(),
-            settings.sweep_model.time_scale
+            case.model.time_scale
         ),
         points: steady,
-        colour: plot::colour(1),
+        colour: plot::colour(case.colour),
         dashed: false,
     });
     lines.push(plot::Line {
-        label: format!(
-            "sweep of {} experiments, whole run (with its tail)",
-            specs.len()
-        ),
+        label: format!("{}: whole run (with its tail)", case.name),
         points: whole,
-        colour: plot::colour(2),
+        colour: plot::colour(case.colour + 1),
         dashed: false,
     });
     Ok(())

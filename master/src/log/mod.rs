@@ -87,4 +87,7 @@ pub enum LogError {
     /// The file is MCAP but holds no readable experiment spec.
     #[error("not a PoMS experiment log: {0}")]
     NotPomsLog(String),
+    /// The log thread stopped.
+    #[error("writing the log: {0}")]
+    Writer(String),
 }

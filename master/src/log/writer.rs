@@ -4,6 +4,8 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
 use std::path::Path;
+use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use mcap::records::MessageHeader;
@@ -35,7 +37,53 @@ pub struct LogOptions {
 /// a loop with one), its evaluations in candidate order, the policies taken in (or all of
 /// them), then its metrics. A new loop first closes the current chunk, so a crash loses at
 /// most the loop in progress.
+///
+/// Encoding, compressing and writing happen on a thread of the log's own (~2 ms for an
+/// iteration of 200, a third of an experiment's serial work between rollouts), so the
+/// next iteration's children go out meanwhile. At most four iterations wait for it;
+/// [`LogWriter::sync`] (at checkpoints) and [`LogWriter::finish`] wait for all of them. A
+/// write that fails is reported by the next call.
 pub struct LogWriter {
+    jobs: Option<SyncSender<Job>>,
+    thread: Option<JoinHandle<Result<(), LogError>>>,
+    options: LogOptions,
+    pending: Vec<Evaluation>,
+    opened: Instant,
+    last_iteration: Instant,
+}
+
+/// Iterations that may wait for the log thread before the experiment waits for it.
+const QUEUED_ITERATIONS: usize = 4;
+
+/// Work for the log thread.
+enum Job {
+    Iteration(Box<IterationJob>),
+    /// Flush and `fsync`; the position goes back on the channel.
+    Sync(mpsc::Sender<Result<v1::LogPosition, LogError>>),
+}
+
+/// One iteration to log, with its times taken when it came back.
+struct IterationJob {
+    record: IterationRecord,
+    candidates: Vec<Candidate>,
+    evaluations: Vec<Evaluation>,
+    outcomes: Vec<Insertion>,
+    times: IterationTimes,
+}
+
+/// When an iteration came back, for its metrics record.
+#[derive(Debug, Clone, Copy)]
+struct IterationTimes {
+    /// Wall clock, Unix nanoseconds (the messages' log time).
+    time_ns: u64,
+    /// Seconds since the previous iteration came back.
+    seconds: f64,
+    /// Seconds since the log was opened.
+    elapsed: f64,
+}
+
+/// The file side of the log: what the log thread owns.
+struct LogFile {
     writer: Writer<BufWriter<File>>,
     /// A second handle on the file, to `fsync` it at checkpoints.
     file: File,
@@ -46,9 +94,6 @@ pub struct LogWriter {
     refits: Channel,
     options: LogOptions,
     operator: String,
-    pending: Vec<Evaluation>,
-    opened: Instant,
-    last_iteration: Instant,
     current_loop: u64,
 }
 
@@ -75,6 +120,133 @@ impl LogWriter {
         spec_toml: &str,
         options: LogOptions,
     ) -> Result<Self, LogError> {
+        Self::start(
+            LogFile::create(path, spec, spec_toml, options)?,
+            Instant::now(),
+        )
+    }
+
+    /// Continues the log at `path` of an interrupted run from a checkpoint: the messages
+    /// the checkpoint counted (`position`) are copied, with their original times and
+    /// sequence numbers, into a new file that then replaces the old one, and writing goes
+    /// on from there. Messages written after the checkpoint (the loop that was cut short)
+    /// are dropped: the resumed run writes them again.
+    pub fn resume(
+        path: &Path,
+        spec: &ExperimentSpec,
+        position: &v1::LogPosition,
+    ) -> Result<Self, LogError> {
+        let file = LogFile::resume(path, spec, position)?;
+        // The checkpoint is a file: an elapsed time that is no duration (negative,
+        // infinite, NaN, beyond `Duration`) restarts the clock rather than panicking.
+        let opened = Duration::try_from_secs_f64(position.elapsed_seconds)
+            .ok()
+            .and_then(|elapsed| Instant::now().checked_sub(elapsed))
+            .unwrap_or_else(Instant::now);
+        Self::start(file, opened)
+    }
+
+    fn start(file: LogFile, opened: Instant) -> Result<Self, LogError> {
+        let (jobs, inbox) = mpsc::sync_channel(QUEUED_ITERATIONS);
+        let options = file.options;
+        let thread = std::thread::Builder::new()
+            .name("poms-log".into())
+            .spawn(move || file.serve(&inbox))
+            .map_err(|source| LogError::Io {
+                path: LOG_FILE.into(),
+                source,
+            })?;
+        Ok(Self {
+            jobs: Some(jobs),
+            thread: Some(thread),
+            options,
+            pending: Vec::new(),
+            opened,
+            last_iteration: Instant::now(),
+        })
+    }
+
+    /// Hands `job` to the log thread; if it has stopped, its error.
+    fn send(&mut self, job: Job) -> Result<(), LogError> {
+        let sent = self.jobs.as_ref().map(|jobs| jobs.send(job));
+        match sent {
+            Some(Ok(())) => Ok(()),
+            _ => Err(self.stopped()),
+        }
+    }
+
+    /// Why the log thread stopped (it only stops on an error, or when told to finish).
+    fn stopped(&mut self) -> LogError {
+        self.jobs = None;
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(Err(error))) => error,
+            Some(Err(_)) => LogError::Writer("the log thread panicked".into()),
+            Some(Ok(Ok(()))) | None => {
+                LogError::Writer("the log was already closed after an earlier error".into())
+            }
+        }
+    }
+
+    /// Logs one finished iteration (on the log thread: a failure is reported by the next
+    /// call, [`Self::sync`] or [`Self::finish`]).
+    pub fn write_iteration(
+        &mut self,
+        record: &IterationRecord,
+        candidates: &[Candidate],
+        evaluations: &[Evaluation],
+        outcomes: &[Insertion],
+    ) -> Result<(), LogError> {
+        let now = Instant::now();
+        let times = IterationTimes {
+            time_ns: now_ns(),
+            seconds: now.duration_since(self.last_iteration).as_secs_f64(),
+            elapsed: now.duration_since(self.opened).as_secs_f64(),
+        };
+        self.last_iteration = now;
+        self.send(Job::Iteration(Box::new(IterationJob {
+            record: record.clone(),
+            candidates: candidates.to_vec(),
+            evaluations: evaluations.to_vec(),
+            outcomes: outcomes.to_vec(),
+            times,
+        })))
+    }
+
+    /// Waits for every queued iteration, closes the current chunk and makes everything
+    /// written so far durable (`fsync`); returns how much the log holds, for a checkpoint.
+    pub fn sync(&mut self) -> Result<v1::LogPosition, LogError> {
+        let (reply, position) = mpsc::channel();
+        self.send(Job::Sync(reply))?;
+        match position.recv() {
+            Ok(Ok(mut position)) => {
+                position.elapsed_seconds = self.opened.elapsed().as_secs_f64();
+                Ok(position)
+            }
+            Ok(Err(error)) => Err(error),
+            Err(_) => Err(self.stopped()),
+        }
+    }
+
+    /// Waits for every queued iteration, then closes the last chunk and writes the summary
+    /// and footer.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.jobs = None;
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(LogError::Writer("the log thread panicked".into())),
+            None => Ok(()),
+        }
+    }
+}
+
+impl LogFile {
+    /// Creates (truncates) the log at `path` and writes the spec record.
+    fn create(
+        path: &Path,
+        spec: &ExperimentSpec,
+        spec_toml: &str,
+        options: LogOptions,
+    ) -> Result<Self, LogError> {
         let mut log = Self::open(path, spec, options)?;
         let env = spec.env.spec();
         let record = v1::ExperimentSpecRecord {
@@ -95,12 +267,8 @@ impl LogWriter {
         Ok(log)
     }
 
-    /// Continues the log at `path` of an interrupted run from a checkpoint: the messages
-    /// the checkpoint counted (`position`) are copied, with their original times and
-    /// sequence numbers, into a new file that then replaces the old one, and writing goes
-    /// on from there. Messages written after the checkpoint (the loop that was cut short)
-    /// are dropped: the resumed run writes them again.
-    pub fn resume(
+    /// [`LogWriter::resume`]'s file side.
+    fn resume(
         path: &Path,
         spec: &ExperimentSpec,
         position: &v1::LogPosition,
@@ -152,13 +320,23 @@ impl LogWriter {
         }
         log.sync()?;
         std::fs::rename(&temporary, path).map_err(io(path))?;
-        // The checkpoint is a file: an elapsed time that is no duration (negative,
-        // infinite, NaN, beyond `Duration`) restarts the clock rather than panicking.
-        log.opened = Duration::try_from_secs_f64(position.elapsed_seconds)
-            .ok()
-            .and_then(|elapsed| Instant::now().checked_sub(elapsed))
-            .unwrap_or_else(Instant::now);
         Ok(log)
+    }
+
+    /// The log thread: writes jobs in order until the experiment side hangs up, then
+    /// finishes the file. Stops at the first failed write (the error is the thread's
+    /// result).
+    fn serve(mut self, jobs: &Receiver<Job>) -> Result<(), LogError> {
+        while let Ok(job) = jobs.recv() {
+            match job {
+                Job::Iteration(job) => self.write_iteration(&job)?,
+                Job::Sync(reply) => {
+                    let _ = reply.send(self.sync());
+                }
+            }
+        }
+        self.writer.finish()?;
+        Ok(())
     }
 
     /// Opens a new file at `path` with the channels registered and nothing written.
@@ -191,7 +369,6 @@ impl LogWriter {
         let policies = channel("PolicyRecord", topics::POLICIES)?;
         let iterations = channel("IterationMetrics", topics::ITERATIONS)?;
         let refits = channel("ManifoldRefit", topics::REFITS)?;
-        let now = Instant::now();
         Ok(Self {
             writer,
             file: handle,
@@ -202,9 +379,6 @@ impl LogWriter {
             refits,
             options,
             operator: spec.algo.name().to_owned(),
-            pending: Vec::new(),
-            opened: now,
-            last_iteration: now,
             current_loop: 0,
         })
     }
@@ -230,8 +404,8 @@ impl LogWriter {
     }
 
     /// Closes the current chunk and makes everything written so far durable (`fsync`);
-    /// returns how much the log holds, for a checkpoint.
-    pub fn sync(&mut self) -> Result<v1::LogPosition, LogError> {
+    /// returns how much the log holds (`elapsed_seconds` is the experiment side's to fill).
+    fn sync(&mut self) -> Result<v1::LogPosition, LogError> {
         self.writer.flush()?;
         self.file.sync_data().map_err(|source| LogError::Io {
             path: "log.mcap".into(),
@@ -243,7 +417,7 @@ impl LogWriter {
             policies: self.policies.sequence,
             iterations: self.iterations.sequence,
             refits: self.refits.sequence,
-            elapsed_seconds: self.opened.elapsed().as_secs_f64(),
+            elapsed_seconds: 0.0,
             coverage_rows: 0,
             all_params: self.options.all_params,
         })
@@ -261,9 +435,8 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Logs a refit of a learned model that opened `loop_index`: the hook for manifold
-    /// operators (see [`refit_record`] for what is filled in).
-    pub fn write_refit(&mut self, refit: &v1::ManifoldRefit) -> Result<(), LogError> {
+    /// Logs a refit of a learned model that opened a loop (see [`refit_record`]).
+    fn write_refit(&mut self, refit: &v1::ManifoldRefit) -> Result<(), LogError> {
         let mut channel = self.refits;
         let result = self.write(&mut channel, now_ns(), refit);
         self.refits = channel;
@@ -271,14 +444,15 @@ impl LogWriter {
     }
 
     /// Logs one finished iteration.
-    pub fn write_iteration(
-        &mut self,
-        record: &IterationRecord,
-        candidates: &[Candidate],
-        evaluations: &[Evaluation],
-        outcomes: &[Insertion],
-    ) -> Result<(), LogError> {
-        let time = now_ns();
+    fn write_iteration(&mut self, job: &IterationJob) -> Result<(), LogError> {
+        let IterationJob {
+            record,
+            candidates,
+            evaluations,
+            outcomes,
+            times,
+        } = job;
+        let time = times.time_ns;
         if record.loop_index != self.current_loop {
             // Close the previous loop's chunk so a crash keeps it.
             self.writer.flush()?;
@@ -321,9 +495,7 @@ impl LogWriter {
         self.evaluations = evaluation_channel;
         self.policies = policy_channel;
 
-        let now = Instant::now();
-        let seconds = now.duration_since(self.last_iteration).as_secs_f64();
-        self.last_iteration = now;
+        let seconds = times.seconds;
         let metrics = v1::IterationMetrics {
             evaluations: record.evaluations,
             r#loop: record.loop_index,
@@ -341,18 +513,12 @@ impl LogWriter {
             } else {
                 0.0
             },
-            elapsed_seconds: now.duration_since(self.opened).as_secs_f64(),
+            elapsed_seconds: times.elapsed,
         };
         let mut channel = self.iterations;
         let result = self.write(&mut channel, time, &metrics);
         self.iterations = channel;
         result
-    }
-
-    /// Closes the last chunk and writes the summary and footer.
-    pub fn finish(mut self) -> Result<(), LogError> {
-        self.writer.finish()?;
-        Ok(())
     }
 }
 
