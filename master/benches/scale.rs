@@ -55,7 +55,11 @@
 //!   (defaults 512, 20,000, 100);
 //! - POMS_BENCH_SCHEDULE: the AE schedule of the manifold methods (default fast);
 //! - POMS_BENCH_REACH: cells a simulated descriptor can land in (default 1,500);
-//! - POMS_BENCH_PREFETCH: batches a slot holds (default 2, as `poms-worker`);
+//! - POMS_BENCH_PREFETCH: batches a worker holds per thread (default 2, as `poms-worker`;
+//!   at most 16 in all);
+//! - POMS_BENCH_WORKER_THREADS: rollout threads of each simulated worker (default 1): the
+//!   slots are then `slots / threads` workers, each running a batch's rollouts on its
+//!   earliest free threads, as `poms-worker` does;
 //! - POMS_BENCH_MAX_CHUNK: the master's `--max-chunk` (default 256);
 //! - POMS_BENCH_OUT: folder for `scale.csv` and `scale.png` (default docs/benchmarks;
 //!   a temporary folder under POMS_BENCH_SMOKE).
@@ -115,6 +119,8 @@ struct Settings {
     model: sim::Model,
     sweep_model: sim::Model,
     prefetch: u32,
+    /// Rollout threads of each simulated worker (slots = workers × threads).
+    worker_threads: usize,
     max_chunk: usize,
     schedule: TrainSchedule,
     out: PathBuf,
@@ -171,6 +177,7 @@ fn main() -> Result<(), Error> {
             reach,
         },
         prefetch: knob("POMS_BENCH_PREFETCH", 2)?,
+        worker_threads: knob("POMS_BENCH_WORKER_THREADS", 1)?,
         max_chunk: knob("POMS_BENCH_MAX_CHUNK", 256)?,
         schedule,
         out,
@@ -220,7 +227,8 @@ fn main() -> Result<(), Error> {
     Ok(())
 }
 
-/// The hidden child mode: `--slots-child URL SLOTS SCALE REACH PREFETCH ORIGIN_NS BIN_MS`.
+/// The hidden child mode:
+/// `--slots-child URL SLOTS SCALE REACH PREFETCH ORIGIN_NS BIN_MS THREADS`.
 fn child(args: &[String]) -> Result<(), Error> {
     let arg = |i: usize| {
         args.get(i)
@@ -237,6 +245,7 @@ fn child(args: &[String]) -> Result<(), Error> {
         prefetch: arg(4)?.parse()?,
         origin_ns: arg(5)?.parse()?,
         bin_ms: arg(6)?.parse()?,
+        worker_threads: arg(7)?.parse()?,
     })
 }
 
@@ -343,6 +352,7 @@ fn single(
             s,
             settings.model,
             settings.prefetch,
+            settings.worker_threads,
             settings.max_chunk,
         )?;
         check(&point, std::slice::from_ref(&spec))?;
@@ -526,7 +536,14 @@ fn sweep(
     let (mut whole, mut steady) = (Vec::new(), Vec::new());
     let mut reference = None;
     for &s in slots {
-        let point = run::measure(&specs, s, case.model, settings.prefetch, settings.max_chunk)?;
+        let point = run::measure(
+            &specs,
+            s,
+            case.model,
+            settings.prefetch,
+            settings.worker_threads,
+            settings.max_chunk,
+        )?;
         check(&point, &specs)?;
         match &reference {
             None => reference = Some(point.digests.clone()),

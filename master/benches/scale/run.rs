@@ -88,6 +88,7 @@ fn spawn_slots(
     slots: usize,
     model: Model,
     prefetch: u32,
+    worker_threads: usize,
     origin_ns: u128,
 ) -> std::io::Result<Child> {
     Command::new(std::env::current_exe()?)
@@ -100,6 +101,7 @@ fn spawn_slots(
             &prefetch.to_string(),
             &origin_ns.to_string(),
             &BIN_MS.to_string(),
+            &worker_threads.to_string(),
         ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -155,8 +157,16 @@ pub fn measure(
     slots: usize,
     model: Model,
     prefetch: u32,
+    worker_threads: usize,
     max_chunk: usize,
 ) -> Result<Point, Box<dyn std::error::Error>> {
+    if worker_threads == 0 || !slots.is_multiple_of(worker_threads) {
+        return Err(format!(
+            "{slots} slots cannot be cut into workers of {worker_threads} threads \
+             (POMS_BENCH_WORKER_THREADS must divide every slot count)"
+        )
+        .into());
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -177,13 +187,13 @@ pub fn measure(
         },
     ));
     let origin_ns = unix_ns();
-    let child = spawn_slots(&url, slots, model, prefetch, origin_ns)?;
+    let child = spawn_slots(&url, slots, model, prefetch, worker_threads, origin_ns)?;
     let deadline = Instant::now() + Duration::from_secs(60);
-    while dispatcher.worker_count() < slots {
+    while (dispatcher.worker_threads() as usize) < slots {
         if Instant::now() > deadline {
             return Err(format!(
                 "{} of {slots} slots joined in 60 s",
-                dispatcher.worker_count()
+                dispatcher.worker_threads()
             )
             .into());
         }

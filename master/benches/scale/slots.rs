@@ -1,19 +1,21 @@
 //! The simulated worker slots, run in a child process (`scale --slots-child ...`) so that
 //! their CPU does not mix with the master's.
 //!
-//! Each slot is one worker connection with one thread, speaking the real protocol: a
-//! `Hello` with this build's true golden rollouts (so it passes the master's join check
-//! honestly), credit for `prefetch` batches like `poms-worker`, a result and one more credit
-//! per batch, and heartbeats. It "runs" a batch by waiting the sum of its policies'
-//! simulated rollout times. Its clock is virtual: a batch starts when the previous one
-//! ended (or when it arrived, if the slot was idle), so the timer's millisecond granularity
-//! does not add up across back-to-back batches.
+//! The slots are workers of `worker_threads` threads each (one by default), each a worker
+//! connection speaking the real protocol: a `Hello` with this build's true golden rollouts
+//! (so it passes the master's join check honestly) and its thread count, credit for
+//! `prefetch` batches per thread (at most 16) like `poms-worker`, a result and one more
+//! credit per batch, and heartbeats. It "runs" a batch by giving each policy, in order, to
+//! its earliest free thread for that policy's simulated rollout time (one thread: the sum
+//! of the batch's times); the batch is answered when its last policy ends. Its clocks are
+//! virtual: a policy starts when its thread's previous one ended (or when the batch
+//! arrived, if the thread was idle), so the timer's granularity does not add up across
+//! back-to-back batches.
 //!
 //! The child ends when its standard input closes, then prints one line:
 //! `STATS evaluations batches busy_seconds cpu_seconds` and one `BINS` line of busy
 //! slot-seconds per bin of `bin_ms` since the parent's origin (UNIX nanoseconds).
 
-use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -36,6 +38,8 @@ pub struct ChildArgs {
     /// UNIX nanoseconds the busy-time bins count from.
     pub origin_ns: u128,
     pub bin_ms: u64,
+    /// Threads of each simulated worker; `slots / worker_threads` workers.
+    pub worker_threads: usize,
 }
 
 #[derive(Default)]
@@ -110,16 +114,21 @@ async fn slot(
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20);
     let (tx, rx) = mpsc::channel(64);
+    let threads = args.worker_threads.max(1);
     let hello = poms_proto::wire::hello(
         &format!("sim{index}"),
-        1,
+        u32::try_from(threads).unwrap_or(u32::MAX),
         env!("CARGO_PKG_VERSION"),
         &poms_envs::golden::golden_rollouts(),
     );
     let _ = tx.send(message(worker_message::Kind::Hello(hello))).await;
+    let credit = args
+        .prefetch
+        .saturating_mul(u32::try_from(threads).unwrap_or(u32::MAX))
+        .min(poms_proto::MAX_WORKER_CREDIT);
     let _ = tx
         .send(message(worker_message::Kind::Credit(v1::Credit {
-            batches: args.prefetch,
+            batches: credit,
         })))
         .await;
     let mut inbound = client
@@ -128,46 +137,48 @@ async fn slot(
         .map_err(|e| format!("slot {index}: join refused: {e}"))?
         .into_inner();
     let bin_seconds = args.bin_ms as f64 / 1000.0;
-    // Batches accepted, each with the signal of the (virtual) time its last rollout ends.
-    let mut running: VecDeque<(tokio::sync::oneshot::Receiver<()>, v1::EvaluationResult)> =
-        VecDeque::new();
-    let mut free_at = Instant::now();
+    // When each thread is next free (virtual time).
+    let mut lanes = vec![Instant::now(); threads];
+    // Batches answered when their timers fire, in whatever order they end.
+    let (answered, mut answers) = mpsc::unbounded_channel::<v1::EvaluationResult>();
     let mut heartbeat = tokio::time::interval(Duration::from_millis(500));
     loop {
         tokio::select! {
             message = inbound.message() => match message {
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Batch(batch)) })) => {
-                    let (result, took) = answer(&batch, &distributions, args.model)?;
-                    let start = free_at.max(Instant::now());
-                    free_at = start + took;
-                    totals.lock().unwrap_or_else(|p| p.into_inner()).add(
-                        clock.seconds(start),
-                        clock.seconds(free_at),
-                        bin_seconds,
-                    );
-                    let done = timer.at(free_at.into_std());
-                    running.push_back((done, result));
+                    let (result, durations) = answer(&batch, &distributions, args.model)?;
+                    let now = Instant::now();
+                    let mut end = now;
+                    {
+                        let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
+                        for took in durations {
+                            let lane = (0..threads).min_by_key(|&i| lanes[i]).unwrap_or(0);
+                            let start = lanes[lane].max(now);
+                            lanes[lane] = start + took;
+                            end = end.max(lanes[lane]);
+                            totals.add(clock.seconds(start), clock.seconds(lanes[lane]), bin_seconds);
+                        }
+                    }
+                    let done = timer.at(end.into_std());
+                    let answered = answered.clone();
+                    tokio::spawn(async move {
+                        let _ = done.await;
+                        let _ = answered.send(result);
+                    });
                 }
                 Ok(Some(_)) => {}
                 Ok(None) | Err(_) => return Ok(()),
             },
-            _ = async {
-                match running.front_mut() {
-                    Some((done, _)) => done.await,
-                    None => std::future::pending().await,
+            Some(result) = answers.recv() => {
+                {
+                    let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
+                    totals.evaluations += result.evaluations.len() as u64;
+                    totals.batches += 1;
                 }
-            } => {
-                if let Some((_, result)) = running.pop_front() {
-                    {
-                        let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
-                        totals.evaluations += result.evaluations.len() as u64;
-                        totals.batches += 1;
-                    }
-                    if tx.send(message(worker_message::Kind::Result(result))).await.is_err()
-                        || tx.send(message(worker_message::Kind::Credit(v1::Credit { batches: 1 }))).await.is_err()
-                    {
-                        return Ok(());
-                    }
+                if tx.send(message(worker_message::Kind::Result(result))).await.is_err()
+                    || tx.send(message(worker_message::Kind::Credit(v1::Credit { batches: 1 }))).await.is_err()
+                {
+                    return Ok(());
                 }
             }
             _ = heartbeat.tick() => {
@@ -179,12 +190,12 @@ async fn slot(
     }
 }
 
-/// The simulated result of `batch` and how long the slot is busy with it.
+/// The simulated result of `batch` and each of its rollouts' durations.
 fn answer(
     batch: &v1::EvaluationBatch,
     distributions: &std::collections::HashMap<poms_envs::EnvKind, Distribution>,
     model: Model,
-) -> Result<(v1::EvaluationResult, Duration), String> {
+) -> Result<(v1::EvaluationResult, Vec<Duration>), String> {
     let env = poms_proto::wire::check_batch(batch)
         .map_err(|e| format!("batch {}: {e}", batch.batch_id))?;
     let distribution = distributions
@@ -192,12 +203,12 @@ fn answer(
         .ok_or_else(|| format!("no measured rollout times for {}", env.kind))?;
     let values = poms_proto::unpack_f32(&batch.params, batch.count as usize * env.param_count())
         .map_err(|e| format!("batch {}: {e}", batch.batch_id))?;
-    let mut took = Duration::ZERO;
+    let mut took = Vec::with_capacity(batch.count as usize);
     let evaluations = values
         .chunks_exact(env.param_count().max(1))
         .map(|policy| {
             let (evaluation, duration) = sim::simulate(&env, distribution, model, policy);
-            took += duration;
+            took.push(duration);
             poms_proto::wire::evaluation_to_wire(&evaluation)
         })
         .collect();
@@ -242,7 +253,7 @@ pub fn child_main(args: ChildArgs) -> Result<(), Box<dyn std::error::Error>> {
     let totals = Arc::new(Mutex::new(Totals::default()));
     let clock = Arc::new(Clock::new(args.origin_ns));
     let timer = Timer::start()?;
-    for index in 0..args.slots {
+    for index in 0..args.slots / args.worker_threads.max(1) {
         let (args, distributions, totals, clock, timer) = (
             Arc::clone(&args),
             Arc::clone(&distributions),
