@@ -202,21 +202,14 @@ fn main() -> Result<(), Error> {
     if sections.contains(&"single") {
         single(&settings, distribution, &mut csv, &mut lines)?;
     }
-    if sections.contains(&"sweep") {
-        sweep(
-            &settings,
-            &SweepCase::short(&settings)?,
-            &mut csv,
-            &mut lines,
-        )?;
-    }
-    if sections.contains(&"paper-sweep") {
-        sweep(
-            &settings,
-            &SweepCase::paper(&settings)?,
-            &mut csv,
-            &mut lines,
-        )?;
+    let cases: [(&str, MakeCase); 2] = [
+        ("sweep", SweepCase::short),
+        ("paper-sweep", SweepCase::paper),
+    ];
+    for (section, case) in cases {
+        if sections.contains(&section) {
+            sweep(&settings, &case(&settings)?, &mut csv, &mut lines)?;
+        }
     }
     std::fs::create_dir_all(&settings.out)?;
     let mut file = std::fs::File::create(settings.out.join("scale.csv"))?;
@@ -426,6 +419,9 @@ fn single(
     });
     Ok(())
 }
+
+/// Builds a sweep scenario from the settings.
+type MakeCase = fn(&Settings) -> Result<SweepCase, Error>;
 
 /// One sweep scenario: the 40 experiments at some budget and rollout speed.
 struct SweepCase {
