@@ -65,6 +65,7 @@ async fn noop_worker(url: String, name: String) {
                 batch_id: batch.batch_id,
                 experiment_id: batch.experiment_id,
                 evaluations,
+                credit: 0,
             };
             if tx
                 .send(message(worker_message::Kind::Result(result)))

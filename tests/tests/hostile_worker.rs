@@ -51,6 +51,7 @@ fn result(batch: &v1::EvaluationBatch, evaluations: usize, axes: usize) -> v1::W
                 descriptor: vec![0.5; axes],
             })
             .collect(),
+        credit: 0,
     }))
 }
 

@@ -59,6 +59,7 @@ fn answer(batch: &v1::EvaluationBatch, lie: bool) -> v1::WorkerMessage {
         batch_id: batch.batch_id,
         experiment_id: batch.experiment_id.clone(),
         evaluations,
+        credit: 0,
     }))
 }
 

@@ -196,11 +196,14 @@ async fn session(
         }
         Err(status) => return Ok(SessionEnd::Lost(status.to_string())),
     };
-    let (heartbeat_every, silence_limit) =
+    let (heartbeat_every, silence_limit, credit_in_results) =
         match timeout(Duration::from_secs(10), inbound.message()).await {
             Ok(Ok(Some(v1::MasterMessage {
                 kind: Some(master_message::Kind::Welcome(welcome)),
-            }))) => silence_rules(&welcome),
+            }))) => {
+                let (every, limit) = silence_rules(&welcome);
+                (every, limit, welcome.credit_in_results)
+            }
             Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
                 return Err(WorkerError::Unauthenticated);
             }
@@ -226,6 +229,7 @@ async fn session(
         work_rx,
         outbox.clone(),
         config.threads,
+        credit_in_results,
         Arc::clone(&draining),
         Arc::clone(stats),
     ));
@@ -282,23 +286,35 @@ async fn compute_loop(
     work: mpsc::UnboundedReceiver<v1::EvaluationBatch>,
     outbox: mpsc::Sender<v1::WorkerMessage>,
     threads: usize,
+    credit_in_results: bool,
     draining: Arc<AtomicBool>,
     stats: Arc<Mutex<WorkerStats>>,
 ) -> Result<(), WorkerError> {
-    compute_loop_with(work, outbox, threads, draining, stats, evaluate).await
+    compute_loop_with(
+        work,
+        outbox,
+        threads,
+        credit_in_results,
+        draining,
+        stats,
+        evaluate,
+    )
+    .await
 }
 
 /// Evaluates the batches that arrive with `evaluate`, each on as many of the `threads` as
 /// it has policies (at least one), so small batches run side by side: a master with
 /// hundreds of threads connected cuts one-policy chunks, and an 8-thread worker then runs
 /// eight at once instead of one. Each result goes back when its batch is done, with one
-/// more credit unless draining; the master matches results by batch id, so their order
-/// does not matter. Returns once `work` closes and every batch taken has been answered,
+/// more credit unless draining (inside the result when `credit_in_results`, the master
+/// having said it takes that, else as a `Credit` message after it); the master matches
+/// results by batch id, so their order does not matter. Returns once `work` closes and every batch taken has been answered,
 /// or at the first evaluation that fails.
 async fn compute_loop_with<F>(
     mut work: mpsc::UnboundedReceiver<v1::EvaluationBatch>,
     outbox: mpsc::Sender<v1::WorkerMessage>,
     threads: usize,
+    credit_in_results: bool,
     draining: Arc<AtomicBool>,
     stats: Arc<Mutex<WorkerStats>>,
     evaluate: F,
@@ -334,11 +350,15 @@ where
                 let (outbox, draining, stats) =
                     (outbox.clone(), Arc::clone(&draining), Arc::clone(&stats));
                 running.spawn(async move {
-                    let result = tokio::task::spawn_blocking(move || evaluate(batch, share))
+                    let mut result = tokio::task::spawn_blocking(move || evaluate(batch, share))
                         .await
                         .map_err(task_failed)??;
                     drop(permit);
                     let policies = result.evaluations.len() as u64;
+                    let more = !draining.load(Ordering::SeqCst);
+                    if more && credit_in_results {
+                        result.credit = 1;
+                    }
                     if outbox
                         .send(send_kind(worker_message::Kind::Result(result)))
                         .await
@@ -351,7 +371,7 @@ where
                         stats.batches += 1;
                         stats.policies += policies;
                     }
-                    if !draining.load(Ordering::SeqCst) {
+                    if more && !credit_in_results {
                         let credit =
                             send_kind(worker_message::Kind::Credit(v1::Credit { batches: 1 }));
                         let _ = outbox.send(credit).await;
@@ -403,6 +423,7 @@ fn evaluate(
                 batch_id: batch.batch_id,
                 experiment_id: batch.experiment_id,
                 evaluations: Vec::new(),
+                credit: 0,
             });
         }
     };
@@ -417,6 +438,7 @@ fn evaluate(
         batch_id: batch.batch_id,
         experiment_id: batch.experiment_id,
         evaluations: evaluations.iter().map(wire::evaluation_to_wire).collect(),
+        credit: 0,
     })
 }
 
@@ -449,7 +471,63 @@ mod tests {
             batch_id: batch.batch_id,
             experiment_id: batch.experiment_id,
             evaluations: Vec::new(),
+            credit: 0,
         })
+    }
+
+    /// Answers at once, with no evaluations (what is sent back is all that is looked at).
+    fn instantly(
+        batch: v1::EvaluationBatch,
+        _: usize,
+    ) -> Result<v1::EvaluationResult, WorkerError> {
+        Ok(v1::EvaluationResult {
+            batch_id: batch.batch_id,
+            experiment_id: batch.experiment_id,
+            evaluations: Vec::new(),
+            credit: 0,
+        })
+    }
+
+    /// Results and credit messages sent for three batches, `(in_results, draining)`.
+    async fn credit_sent(in_results: bool, draining: bool) -> (Vec<u32>, u32) {
+        let (work_tx, work_rx) = mpsc::unbounded_channel();
+        let (outbox, mut sent) = mpsc::channel(64);
+        for id in 0..3 {
+            let mut one = batch(1, 1, 4);
+            one.batch_id = id;
+            work_tx.send(one).expect("queued");
+        }
+        drop(work_tx);
+        let stats = Arc::new(Mutex::new(WorkerStats::default()));
+        let done = compute_loop_with(
+            work_rx,
+            outbox,
+            2,
+            in_results,
+            Arc::new(AtomicBool::new(draining)),
+            stats,
+            instantly,
+        )
+        .await;
+        assert!(done.is_ok(), "{done:?}");
+        let (mut in_result, mut messages) = (Vec::new(), 0);
+        while let Ok(message) = sent.try_recv() {
+            match message.kind {
+                Some(worker_message::Kind::Result(r)) => in_result.push(r.credit),
+                Some(worker_message::Kind::Credit(c)) => messages += c.batches,
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        (in_result, messages)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn credit_rides_in_results_only_for_a_master_that_takes_it() {
+        assert_eq!(credit_sent(true, false).await, (vec![1, 1, 1], 0));
+        assert_eq!(credit_sent(false, false).await, (vec![0, 0, 0], 3));
+        // A draining worker asks for nothing more either way.
+        assert_eq!(credit_sent(true, true).await, (vec![0, 0, 0], 0));
+        assert_eq!(credit_sent(false, true).await, (vec![0, 0, 0], 0));
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -475,6 +553,7 @@ mod tests {
             work_rx,
             outbox,
             4,
+            false,
             Arc::new(AtomicBool::new(false)),
             Arc::clone(&stats),
             side_by_side,
@@ -509,6 +588,7 @@ mod tests {
             heartbeat_interval_ms: interval,
             heartbeat_timeout_ms: timeout,
             version: String::new(),
+            credit_in_results: true,
         };
         let ms = Duration::from_millis;
         assert_eq!(

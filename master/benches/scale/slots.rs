@@ -142,6 +142,7 @@ async fn slot(
     // Batches answered when their timers fire, in whatever order they end.
     let (answered, mut answers) = mpsc::unbounded_channel::<v1::EvaluationResult>();
     let mut heartbeat = tokio::time::interval(Duration::from_millis(500));
+    let mut credit_in_results = false;
     loop {
         tokio::select! {
             message = inbound.message() => match message {
@@ -166,17 +167,23 @@ async fn slot(
                         let _ = answered.send(result);
                     });
                 }
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Welcome(welcome)) })) => {
+                    credit_in_results = welcome.credit_in_results;
+                }
                 Ok(Some(_)) => {}
                 Ok(None) | Err(_) => return Ok(()),
             },
-            Some(result) = answers.recv() => {
+            Some(mut result) = answers.recv() => {
                 {
                     let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
                     totals.evaluations += result.evaluations.len() as u64;
                     totals.batches += 1;
                 }
+                // As poms-worker: the next credit inside the result when the master takes it.
+                result.credit = u32::from(credit_in_results);
                 if tx.send(message(worker_message::Kind::Result(result))).await.is_err()
-                    || tx.send(message(worker_message::Kind::Credit(v1::Credit { batches: 1 }))).await.is_err()
+                    || (!credit_in_results
+                        && tx.send(message(worker_message::Kind::Credit(v1::Credit { batches: 1 }))).await.is_err())
                 {
                     return Ok(());
                 }
@@ -217,6 +224,7 @@ fn answer(
             batch_id: batch.batch_id,
             experiment_id: batch.experiment_id.clone(),
             evaluations,
+            credit: 0,
         },
         took,
     ))

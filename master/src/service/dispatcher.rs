@@ -509,22 +509,7 @@ impl Dispatcher {
     /// it now has (less than it asked for when the cap cut the grant).
     pub fn grant(&self, worker: WorkerId, batches: u32) -> Grant {
         let mut state = self.lock();
-        let mut grant = Grant::default();
-        if let Some(w) = state.workers.get_mut(&worker) {
-            let room = poms_proto::MAX_WORKER_CREDIT
-                .saturating_sub(u32::try_from(w.holding.len()).unwrap_or(u32::MAX));
-            let asked = w.credits.saturating_add(batches);
-            w.credits = asked.min(room);
-            grant = Grant {
-                credits: w.credits,
-                capped: asked > room,
-            };
-            if w.credits > 0 {
-                state.with_credit.insert(worker);
-            } else {
-                state.with_credit.remove(&worker);
-            }
-        }
+        let grant = add_credit(&mut state, worker, batches);
         pump(&mut state);
         grant
     }
@@ -553,53 +538,14 @@ impl Dispatcher {
         held.len()
     }
 
-    /// Takes one result from `worker`.
+    /// Takes one result from `worker`, and the credit it carries (`result.credit`, capped
+    /// as [`Self::grant`] caps), under one lock and one pump.
     pub fn complete(&self, worker: WorkerId, result: &v1::EvaluationResult) -> ResultOutcome {
         let mut state = self.lock();
-        let held = state
-            .chunks
-            .get(&result.batch_id)
-            .is_some_and(|c| c.holder == Some(worker));
-        if !held {
-            state.counters.dropped += 1;
-            let released = state
-                .workers
-                .get_mut(&worker)
-                .is_some_and(|w| w.released.remove(&result.batch_id));
-            return if released {
-                ResultOutcome::Dropped
-            } else {
-                ResultOutcome::NotHeld
-            };
+        let outcome = complete_locked(&mut state, worker, result);
+        if result.credit > 0 {
+            add_credit(&mut state, worker, result.credit);
         }
-        let Some(chunk) = state.chunks.get(&result.batch_id) else {
-            return ResultOutcome::NotHeld;
-        };
-        let refused = result.evaluations.is_empty() && chunk.message.count > 0;
-        let parsed = parse_result(chunk, result);
-        if let Some(w) = state.workers.get_mut(&worker) {
-            w.holding.remove(&result.batch_id);
-        }
-        let outcome = match parsed {
-            Ok(evaluations) => {
-                state.counters.accepted += 1;
-                accept(&mut state, result.batch_id, worker, evaluations);
-                ResultOutcome::Accepted
-            }
-            Err(problem) => {
-                let problem = if refused {
-                    format!("the worker cannot run it ({problem}; its log says why)")
-                } else {
-                    problem
-                };
-                reject(&mut state, result.batch_id, worker, &problem);
-                if refused {
-                    ResultOutcome::Refused(problem)
-                } else {
-                    ResultOutcome::Rejected(problem)
-                }
-            }
-        };
         pump(&mut state);
         outcome
     }
@@ -640,6 +586,58 @@ impl Dispatcher {
             evaluations,
         }));
         pump(&mut state);
+    }
+}
+
+/// [`Dispatcher::complete`] without the credit and the pump.
+fn complete_locked(
+    state: &mut State,
+    worker: WorkerId,
+    result: &v1::EvaluationResult,
+) -> ResultOutcome {
+    let held = state
+        .chunks
+        .get(&result.batch_id)
+        .is_some_and(|c| c.holder == Some(worker));
+    if !held {
+        state.counters.dropped += 1;
+        let released = state
+            .workers
+            .get_mut(&worker)
+            .is_some_and(|w| w.released.remove(&result.batch_id));
+        return if released {
+            ResultOutcome::Dropped
+        } else {
+            ResultOutcome::NotHeld
+        };
+    }
+    let Some(chunk) = state.chunks.get(&result.batch_id) else {
+        return ResultOutcome::NotHeld;
+    };
+    let refused = result.evaluations.is_empty() && chunk.message.count > 0;
+    let parsed = parse_result(chunk, result);
+    if let Some(w) = state.workers.get_mut(&worker) {
+        w.holding.remove(&result.batch_id);
+    }
+    match parsed {
+        Ok(evaluations) => {
+            state.counters.accepted += 1;
+            accept(state, result.batch_id, worker, evaluations);
+            ResultOutcome::Accepted
+        }
+        Err(problem) => {
+            let problem = if refused {
+                format!("the worker cannot run it ({problem}; its log says why)")
+            } else {
+                problem
+            };
+            reject(state, result.batch_id, worker, &problem);
+            if refused {
+                ResultOutcome::Refused(problem)
+            } else {
+                ResultOutcome::Rejected(problem)
+            }
+        }
     }
 }
 
@@ -922,6 +920,27 @@ fn parse_result(chunk: &Chunk, result: &v1::EvaluationResult) -> Result<Vec<Eval
         .collect()
 }
 
+/// Adds `batches` to `worker`'s credit, capped so that credit plus batches in hand stay
+/// within [`poms_proto::MAX_WORKER_CREDIT`].
+fn add_credit(state: &mut State, worker: WorkerId, batches: u32) -> Grant {
+    let Some(w) = state.workers.get_mut(&worker) else {
+        return Grant::default();
+    };
+    let room = poms_proto::MAX_WORKER_CREDIT
+        .saturating_sub(u32::try_from(w.holding.len()).unwrap_or(u32::MAX));
+    let asked = w.credits.saturating_add(batches);
+    w.credits = asked.min(room);
+    if w.credits > 0 {
+        state.with_credit.insert(worker);
+    } else {
+        state.with_credit.remove(&worker);
+    }
+    Grant {
+        credits: w.credits,
+        capped: asked > room,
+    }
+}
+
 /// Hands queued chunks to workers with credit, the one with most spare credit first (ties
 /// to the oldest worker). A chunk that a worker's results were rejected for goes to
 /// another worker first: to that one only once every connected worker has had it rejected.
@@ -1055,6 +1074,7 @@ mod tests {
                     descriptor: vec![0.0, 0.1, 0.2],
                 })
                 .collect(),
+            credit: 0,
         }
     }
 
@@ -1093,6 +1113,50 @@ mod tests {
         assert!(
             replies.try_recv().is_err(),
             "the duplicate was not delivered"
+        );
+    }
+
+    #[test]
+    fn credit_carried_in_a_result_brings_the_next_batch_and_is_capped() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        let worker = dispatcher.add_worker("w", 1, tx);
+        let policies = vec![vec![0.0; env.param_count()]; 4];
+        let (ids, _replies) = dispatcher.submit("e", &env, 0, &policies, 1, 0);
+        assert_eq!(ids.len(), 4);
+        dispatcher.grant(worker, 1);
+        let first = next_batch(&mut rx).expect("one batch");
+        assert!(next_batch(&mut rx).is_none(), "only one credit");
+        // The answer carries the next credit: the next batch follows, no Credit message.
+        let mut answer = ok_result(&first);
+        answer.credit = 1;
+        assert_eq!(
+            dispatcher.complete(worker, &answer),
+            ResultOutcome::Accepted
+        );
+        let second = next_batch(&mut rx).expect("the result's credit sent one more");
+        assert!(next_batch(&mut rx).is_none(), "and only one");
+        // Without credit in it, a result frees the batch but asks for nothing.
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&second)),
+            ResultOutcome::Accepted
+        );
+        assert!(next_batch(&mut rx).is_none(), "no credit, nothing sent");
+        // Credit in results is capped like any grant.
+        dispatcher.grant(worker, 1);
+        let third = next_batch(&mut rx).expect("granted");
+        let mut greedy = ok_result(&third);
+        greedy.credit = u32::MAX;
+        assert_eq!(
+            dispatcher.complete(worker, &greedy),
+            ResultOutcome::Accepted
+        );
+        assert!(next_batch(&mut rx).is_some(), "the last batch");
+        assert_eq!(
+            dispatcher.grant(worker, 0).credits,
+            poms_proto::MAX_WORKER_CREDIT - 1,
+            "credit plus the batch in hand stay within the cap"
         );
     }
 
@@ -1352,6 +1416,7 @@ mod tests {
                     ))
                 })
                 .collect(),
+            credit: 0,
         }
     }
 

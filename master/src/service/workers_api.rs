@@ -166,6 +166,7 @@ impl v1::workers_server::Workers for WorkersApi {
             heartbeat_interval_ms: millis_u32(self.heartbeats.interval),
             version: ours.to_owned(),
             heartbeat_timeout_ms: millis_u32(self.heartbeats.timeout),
+            credit_in_results: true,
         })));
         let worker = self
             .dispatcher
