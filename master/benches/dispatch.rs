@@ -52,7 +52,12 @@ async fn noop_worker(url: String, name: String) {
         return;
     };
     let mut inbound = response.into_inner();
+    // As poms-worker: the next credit inside each result when the master takes it.
+    let mut credit_in_results = false;
     while let Ok(Some(m)) = inbound.message().await {
+        if let Some(master_message::Kind::Welcome(welcome)) = &m.kind {
+            credit_in_results = welcome.credit_in_results;
+        }
         if let Some(master_message::Kind::Batch(batch)) = m.kind {
             let evaluations = (0..batch.count)
                 .map(|i| v1::Evaluation {
@@ -65,18 +70,19 @@ async fn noop_worker(url: String, name: String) {
                 batch_id: batch.batch_id,
                 experiment_id: batch.experiment_id,
                 evaluations,
-                credit: 0,
+                credit: u32::from(credit_in_results),
             };
             if tx
                 .send(message(worker_message::Kind::Result(result)))
                 .await
                 .is_err()
-                || tx
-                    .send(message(worker_message::Kind::Credit(v1::Credit {
-                        batches: 1,
-                    })))
-                    .await
-                    .is_err()
+                || (!credit_in_results
+                    && tx
+                        .send(message(worker_message::Kind::Credit(v1::Credit {
+                            batches: 1,
+                        })))
+                        .await
+                        .is_err())
             {
                 break;
             }
