@@ -74,28 +74,21 @@ pub trait Observer {
         Ok(())
     }
 
-    /// Called after every iteration has been applied to the archive.
+    /// Called after every iteration has been applied to the archive; ignored unless
+    /// overridden.
     fn iteration(
         &mut self,
-        record: &IterationRecord,
-        candidates: &[Candidate],
-        outcomes: &[Insertion],
-        archive: &GridArchive,
-    ) -> Result<(), ObserverError>;
-}
-
-/// The observer that records nothing: for runs whose results folder is all one wants.
-impl Observer for () {
-    fn iteration(
-        &mut self,
-        _: &IterationRecord,
-        _: &[Candidate],
-        _: &[Insertion],
-        _: &GridArchive,
+        _record: &IterationRecord,
+        _candidates: &[Candidate],
+        _outcomes: &[Insertion],
+        _archive: &GridArchive,
     ) -> Result<(), ObserverError> {
         Ok(())
     }
 }
+
+/// The observer that records nothing: for runs whose results folder is all one wants.
+impl Observer for () {}
 
 /// An observer's failure (a full disk, say); it stops the run.
 pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;

@@ -9,12 +9,10 @@ use common::{apply, byte_mutation};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use poms_master::archive::{GridArchive, Insertion};
 use poms_master::checkpoint::CHECKPOINT_FILE;
 use poms_master::config::{Algo, ExperimentSpec};
 use poms_master::driver::{Experiment, IterationRecord, Observer, ObserverError};
 use poms_master::evaluator::LocalPool;
-use poms_master::operators::Candidate;
 use poms_master::results::{self, Interrupted};
 use poms_proto::v1;
 use proptest::prelude::*;
@@ -30,16 +28,6 @@ struct StopAtFirstCheckpoint;
 impl Observer for StopAtFirstCheckpoint {
     fn checkpointed(&mut self, _: &IterationRecord) -> Result<(), ObserverError> {
         Err("stopped after the first checkpoint".into())
-    }
-
-    fn iteration(
-        &mut self,
-        _: &IterationRecord,
-        _: &[Candidate],
-        _: &[Insertion],
-        _: &GridArchive,
-    ) -> Result<(), ObserverError> {
-        Ok(())
     }
 }
 
