@@ -89,15 +89,6 @@ use poms_master::config::{Algo, ExperimentSpec, TrainSchedule};
 
 type Error = Box<dyn std::error::Error>;
 
-fn knob<T: std::str::FromStr>(name: &str, default: T) -> Result<T, Error> {
-    match std::env::var(name) {
-        Ok(value) => value
-            .parse()
-            .map_err(|_| format!("{name}={value} does not parse").into()),
-        Err(_) => Ok(default),
-    }
-}
-
 fn slot_list(name: &str, default: &[usize]) -> Result<Vec<usize>, Error> {
     match std::env::var(name) {
         Ok(value) => value
@@ -148,37 +139,39 @@ fn main() -> Result<(), Error> {
     }
     let sections = mode::sections(&["single", "sweep", "paper-sweep"]);
     let smoke = mode::Mode::detect() == mode::Mode::Smoke;
-    let env: EnvKind = knob::<String>("POMS_BENCH_ENV", "striker2d".into())?.parse()?;
-    let schedule: TrainSchedule =
-        poms_master::config::parse_name(&knob::<String>("POMS_BENCH_SCHEDULE", "fast".into())?)
-            .map_err(|e| format!("POMS_BENCH_SCHEDULE: {e}"))?;
+    let env: EnvKind = mode::knob::<String>("POMS_BENCH_ENV", "striker2d".into())?.parse()?;
+    let schedule: TrainSchedule = poms_master::config::parse_name(&mode::knob::<String>(
+        "POMS_BENCH_SCHEDULE",
+        "fast".into(),
+    )?)
+    .map_err(|e| format!("POMS_BENCH_SCHEDULE: {e}"))?;
     let temp = tempfile::tempdir()?;
     let out = if smoke {
         temp.path().to_owned()
     } else {
-        knob(
+        mode::knob(
             "POMS_BENCH_OUT",
             PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/benchmarks"),
         )?
     };
-    let reach = knob("POMS_BENCH_REACH", 1500)?;
+    let reach = mode::knob("POMS_BENCH_REACH", 1500)?;
     let settings = Settings {
         smoke,
         env,
         model: sim::Model {
-            time_scale: knob("POMS_BENCH_TIME_SCALE", 1.0)?,
+            time_scale: mode::knob("POMS_BENCH_TIME_SCALE", 1.0)?,
             reach,
         },
         sweep_model: sim::Model {
-            time_scale: knob(
+            time_scale: mode::knob(
                 "POMS_BENCH_SWEEP_TIME_SCALE",
                 if smoke { 1.0 } else { 20.0 },
             )?,
             reach,
         },
-        prefetch: knob("POMS_BENCH_PREFETCH", 2)?,
-        worker_threads: knob("POMS_BENCH_WORKER_THREADS", 1)?,
-        max_chunk: knob("POMS_BENCH_MAX_CHUNK", 256)?,
+        prefetch: mode::knob("POMS_BENCH_PREFETCH", 2)?,
+        worker_threads: mode::knob("POMS_BENCH_WORKER_THREADS", 1)?,
+        max_chunk: mode::knob("POMS_BENCH_MAX_CHUNK", 256)?,
         schedule,
         out,
     };
@@ -320,7 +313,7 @@ fn single(
         spec.iterations_per_loop = 3;
         slot_list("POMS_BENCH_SLOTS", &[1, 8])?
     } else {
-        let loops: u64 = knob("POMS_BENCH_LOOPS", 2)?;
+        let loops: u64 = mode::knob("POMS_BENCH_LOOPS", 2)?;
         spec = ExperimentSpec::paper(settings.env, Algo::Poms, 2000 + loops * 100 * 200, 1);
         slot_list("POMS_BENCH_SLOTS", &[1, 2, 4, 8, 16, 32, 64, 128, 256, 512])?
     };
@@ -443,7 +436,7 @@ impl SweepCase {
             evals: if settings.smoke {
                 200
             } else {
-                knob("POMS_BENCH_SWEEP_EVALS", 4000)?
+                mode::knob("POMS_BENCH_SWEEP_EVALS", 4000)?
             },
             model: settings.sweep_model,
             slots: slot_list(
@@ -466,13 +459,13 @@ impl SweepCase {
             evals: if settings.smoke {
                 200
             } else {
-                knob("POMS_BENCH_PAPER_SWEEP_EVALS", 20_000)?
+                mode::knob("POMS_BENCH_PAPER_SWEEP_EVALS", 20_000)?
             },
             model: sim::Model {
                 time_scale: if settings.smoke {
                     1.0
                 } else {
-                    knob("POMS_BENCH_PAPER_SWEEP_TIME_SCALE", 100.0)?
+                    mode::knob("POMS_BENCH_PAPER_SWEEP_TIME_SCALE", 100.0)?
                 },
                 reach: settings.model.reach,
             },

@@ -74,11 +74,19 @@ pub fn sections(known: &[&'static str]) -> Vec<&'static str> {
 /// A numeric knob from the environment (`POMS_BENCH_*`), else `default`. A value that is
 /// set but not a number exits with status 2 rather than being ignored.
 pub fn env_usize(name: &str, default: usize) -> usize {
+    knob(name, default).unwrap_or_else(|problem| {
+        eprintln!("{problem}");
+        std::process::exit(2);
+    })
+}
+
+/// The environment knob `name` parsed as a `T`, or `default` when unset; an error naming
+/// the knob and its value when it does not parse.
+pub fn knob<T: std::str::FromStr>(name: &str, default: T) -> Result<T, String> {
     match std::env::var(name) {
-        Err(_) => default,
-        Ok(v) => v.parse().unwrap_or_else(|_| {
-            eprintln!("{name}={v}: expected a whole number");
-            std::process::exit(2);
-        }),
+        Err(_) => Ok(default),
+        Ok(value) => value
+            .parse()
+            .map_err(|_| format!("{name}={value} does not parse")),
     }
 }
