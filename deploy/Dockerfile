@@ -18,6 +18,7 @@ ENV CARGO_TERM_COLOR=never
 COPY Cargo.toml Cargo.lock ./
 COPY proto/Cargo.toml proto/Cargo.toml
 COPY envs/Cargo.toml envs/Cargo.toml
+COPY manifold/Cargo.toml manifold/Cargo.toml
 COPY master/Cargo.toml master/Cargo.toml
 COPY worker/Cargo.toml worker/Cargo.toml
 COPY tests/Cargo.toml tests/Cargo.toml
@@ -25,11 +26,12 @@ COPY deploy/dummy-sources.sh /usr/local/bin/poms-dummy-sources
 RUN set -eux; \
     poms-dummy-sources; \
     cargo build --release --locked -p poms-master -p poms-worker; \
-    rm -rf proto envs master worker tests
+    rm -rf proto envs manifold master worker tests
 
 # --- the real sources -----------------------------------------------------------------
 COPY proto proto
 COPY envs envs
+COPY manifold manifold
 COPY master master
 COPY worker worker
 COPY tests tests
@@ -38,7 +40,7 @@ COPY deploy/experiments deploy/experiments
 # COPY keeps the build context's mtimes, which can be older than the dummy build above:
 # touch our sources so cargo rebuilds our crates (and only them).
 RUN set -eux; \
-    find proto envs master worker tests -type f -exec touch {} +; \
+    find proto envs manifold master worker tests -type f -exec touch {} +; \
     cargo build --release --locked -p poms-master -p poms-worker; \
     mkdir -p /out; \
     cp target/release/poms-master target/release/poms-worker /out/; \

@@ -12,7 +12,7 @@ use poms_envs::EnvKind;
 use serde::{Deserialize, Serialize};
 
 pub use crate::manifold::LatentCovariance;
-use crate::manifold::train::{HeldOut, TrainConfig, TrainingSet};
+use crate::manifold::train::{TrainConfig, TrainingSet};
 
 /// The search algorithms (one operator each; see [`crate::operators`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -317,33 +317,10 @@ impl Default for ManifoldConfig {
 impl TrainSchedule {
     /// The schedule's training values (`batch_size` and `test_share` come from the spec).
     pub fn train_config(self, batch_size: usize, test_share: f64) -> TrainConfig {
-        let paper = TrainConfig {
-            learning_rate: 1e-5,
-            max_epochs: 20_000,
-            batch_size,
-            window: 100,
-            stop_slope: 1e-5,
-            // The authors test `epoch > 100` with epochs counted from 0.
-            first_stop_epoch: 102,
-            test_share,
-            held_out: HeldOut::Oldest,
-            hold_out_first_refit: true,
-        };
         match self {
-            TrainSchedule::Paper => paper,
-            TrainSchedule::Authors => TrainConfig {
-                hold_out_first_refit: false,
-                ..paper
-            },
-            TrainSchedule::Fast => TrainConfig {
-                learning_rate: 1e-3,
-                max_epochs: 100,
-                window: 20,
-                stop_slope: 0.0,
-                first_stop_epoch: 20,
-                held_out: HeldOut::Random,
-                ..paper
-            },
+            TrainSchedule::Paper => TrainConfig::paper(batch_size, test_share),
+            TrainSchedule::Authors => TrainConfig::authors(batch_size, test_share),
+            TrainSchedule::Fast => TrainConfig::fast(batch_size, test_share),
         }
     }
 
@@ -629,6 +606,7 @@ impl ExperimentSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::manifold::train::HeldOut;
 
     #[test]
     fn a_partial_spec_takes_the_defaults_for_what_it_leaves_out() {

@@ -8,8 +8,9 @@
 //! - [`driver`]: the paper's schedule (initial population, loops of iterations, refits),
 //!   applying results to the archive in candidate order so runs are a pure function of
 //!   their spec and seed.
-//! - [`manifold`]: the autoencoder (burn), PCA, the analytic decoder Jacobian and the
-//!   Jacobian-scaled latent sampling of PoMS.
+//! - [`manifold`] (the `poms-manifold` crate, shared with `poms-worker`): the autoencoder
+//!   (burn), PCA, the analytic decoder Jacobian and the Jacobian-scaled latent sampling of
+//!   PoMS; [`rng`]: the experiment's random streams.
 //! - [`config`]: experiment specs, validated into a typed form with errors naming the field;
 //!   [`cost`]: what a spec would hold in memory, against the master's budget.
 //! - [`output`]: `coverage.csv` and the archive export.
@@ -26,12 +27,13 @@ pub mod cost;
 pub mod driver;
 pub mod evaluator;
 pub mod log;
-pub mod manifold;
 pub mod operators;
 pub mod output;
 pub mod presets;
 pub mod report;
 pub mod results;
-pub mod rng;
 pub mod scene;
 pub mod service;
+
+pub use poms_manifold as manifold;
+pub use poms_manifold::rng;

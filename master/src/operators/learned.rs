@@ -497,7 +497,7 @@ fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
 mod tests {
     use super::*;
     use crate::config::TrainSchedule;
-    use crate::manifold::train::tests::manifold_data;
+    use crate::manifold::planted::planted_manifold;
     use crate::rng::{Stream, stream};
 
     const P: usize = 60;
@@ -534,7 +534,7 @@ mod tests {
 
     #[test]
     fn at_insertion_errors_are_stored_once_and_a_latent_child_stores_zero() {
-        let rows = manifold_data(30, 1);
+        let rows = planted_manifold(30, 1);
         let archive = archive_of(&rows[..20]);
         let mut learned = LearnedManifold::new(
             ManifoldKind::Autoencoder,
@@ -614,7 +614,7 @@ mod tests {
 
     #[test]
     fn rescored_errors_compare_every_parent_under_the_current_model() {
-        let rows = manifold_data(20, 3);
+        let rows = planted_manifold(20, 3);
         let archive = archive_of(&rows);
         let mut learned = LearnedManifold::new(
             ManifoldKind::Autoencoder,
@@ -652,7 +652,7 @@ mod tests {
 
     #[test]
     fn the_authors_training_set_keeps_the_first_policy_per_cell() {
-        let rows = manifold_data(30, 4);
+        let rows = planted_manifold(30, 4);
         let mut archive = archive_of(&rows[..10]);
         let mut learned = LearnedManifold::new(
             ManifoldKind::Autoencoder,

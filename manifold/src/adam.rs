@@ -163,7 +163,7 @@ mod tests {
     use burn::optim::{AdamConfig, GradientsParams};
     use burn::tensor::{Tensor, TensorData};
 
-    use crate::manifold::train::device;
+    use crate::train::device;
 
     #[derive(Module, Debug)]
     struct Two {

@@ -1,4 +1,8 @@
-//! Learned policy manifolds and sampling in their latent spaces.
+//! `poms-manifold`: learned policy manifolds and sampling in their latent spaces.
+//!
+//! Its own crate so that whoever trains a manifold (the master, or a worker it hands a
+//! refit to) runs the same code and gets the same bits; it knows nothing of experiments,
+//! archives or the network.
 //!
 //! - [`autoencoder`]: the paper's AE (plain-Rust weights, encode/decode, analytic decoder
 //!   Jacobian) and [`train`] (burn's ndarray + autodiff arithmetic);
@@ -28,6 +32,8 @@ pub mod cores;
 pub mod helper;
 pub mod linalg;
 pub mod pca;
+pub mod planted;
+pub mod rng;
 pub mod train;
 
 use serde::{Deserialize, Serialize};

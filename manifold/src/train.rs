@@ -53,6 +53,47 @@ pub struct TrainConfig {
     pub hold_out_first_refit: bool,
 }
 
+impl TrainConfig {
+    /// The paper's schedule (Adam lr 1e-5, up to 20,000 epochs, early stopping on the slope
+    /// of the last 100 held-out losses from epoch 102 on, the oldest rows held out).
+    pub fn paper(batch_size: usize, test_share: f64) -> Self {
+        Self {
+            learning_rate: 1e-5,
+            max_epochs: 20_000,
+            batch_size,
+            window: 100,
+            stop_slope: 1e-5,
+            // The authors test `epoch > 100` with epochs counted from 0.
+            first_stop_epoch: 102,
+            test_share,
+            held_out: HeldOut::Oldest,
+            hold_out_first_refit: true,
+        }
+    }
+
+    /// The authors' code: the paper's schedule, but the first refit holds nothing out.
+    pub fn authors(batch_size: usize, test_share: f64) -> Self {
+        Self {
+            hold_out_first_refit: false,
+            ..Self::paper(batch_size, test_share)
+        }
+    }
+
+    /// Ours, for quick runs: lr 1e-3, at most 100 epochs, a 20-loss window from epoch 20,
+    /// random rows held out.
+    pub fn fast(batch_size: usize, test_share: f64) -> Self {
+        Self {
+            learning_rate: 1e-3,
+            max_epochs: 100,
+            window: 20,
+            stop_slope: 0.0,
+            first_stop_epoch: 20,
+            held_out: HeldOut::Random,
+            ..Self::paper(batch_size, test_share)
+        }
+    }
+}
+
 /// Which rows of the training set a refit holds out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HeldOut {
@@ -420,8 +461,9 @@ pub fn autodiff_jacobian(ae: &Autoencoder, z: &[f64]) -> Vec<Vec<f64>> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::manifold::Manifold;
+    use crate::Manifold;
     use crate::rng::{Stream, stream};
+    use crate::planted::planted_manifold;
     use rand_distr::{Distribution, StandardNormal};
 
     #[test]
@@ -463,7 +505,7 @@ pub(crate) mod tests {
 
     #[test]
     fn the_paper_s_early_stopping_rule_on_hand_made_curves() {
-        let paper = crate::config::TrainSchedule::Paper.train_config(64, 0.3);
+        let paper = TrainConfig::paper(64, 0.3);
         // Rising from the start: not before epoch 102 (the authors test `epoch > 100`,
         // counting from 0), then at once.
         let rising: Vec<f64> = (0..300).map(|i| i as f64).collect();
@@ -479,19 +521,19 @@ pub(crate) mod tests {
         let creeping: Vec<f64> = (0..500).map(|i| 100.0 + 0.5e-5 * i as f64).collect();
         assert_eq!(stop_epoch(&creeping, &paper), None);
         // The fast schedule looks at 20 losses from epoch 20 on, and stops at slope ≥ 0.
-        let fast = crate::config::TrainSchedule::Fast.train_config(64, 0.3);
+        let fast = TrainConfig::fast(64, 0.3);
         assert_eq!(stop_epoch(&rising, &fast), Some(20));
         assert_eq!(stop_epoch(&creeping, &fast), Some(20));
     }
 
     #[test]
     fn the_oldest_rows_are_held_out_and_a_refit_without_them_runs_its_budget() {
-        let paper = crate::config::TrainSchedule::Paper.train_config(64, 0.3);
+        let paper = TrainConfig::paper(64, 0.3);
         let (test, train_rows) = split_rows(11, &paper, &mut stream(1, Stream::Manifold));
         assert_eq!(test, vec![0, 1, 2], "⌊0.3 · 11⌋ = 3 oldest rows");
         assert_eq!(train_rows, (3..11).collect::<Vec<_>>());
         // The authors' first refit: nothing held out, no early stopping, every epoch run.
-        let data = manifold_data(40, 2);
+        let data = planted_manifold(40, 2);
         let ae = Autoencoder::new(60, 16, 3, &mut stream(1, Stream::Manifold));
         let config = TrainConfig {
             test_share: 0.0,
@@ -520,7 +562,7 @@ pub(crate) mod tests {
     /// re-run those results before updating these numbers.
     #[test]
     fn a_refit_s_bits_are_pinned() {
-        let data = manifold_data(300, 7);
+        let data = planted_manifold(300, 7);
         // The weights these bits were pinned with (U(±1/√in) weights and biases, the
         // initialisation before Glorot's), so the test keeps guarding the arithmetic alone.
         let rng = &mut stream(3, Stream::Manifold);
@@ -582,7 +624,7 @@ pub(crate) mod tests {
                 let burn_loss = scalar(l.clone().detach()) as f32;
                 let burn_gradients = layer_gradients(&net, &layers, &mut l.backward());
                 let x = rows_array(&data, &all);
-                let one = crate::manifold::backprop::loss_and_gradients(&layers, x.view());
+                let one = crate::backprop::loss_and_gradients(&layers, x.view());
                 let shared = Arc::new(layers.clone());
                 let (two, held_out) = std::thread::scope(|scope| {
                     let helper = Helper::start(scope);
@@ -620,7 +662,7 @@ pub(crate) mod tests {
 
     #[test]
     fn a_watched_refit_reports_every_epoch_and_trains_the_same() {
-        let data = manifold_data(200, 5);
+        let data = planted_manifold(200, 5);
         let ae = Autoencoder::new(60, 16, 3, &mut stream(4, Stream::Manifold));
         let config = schedule(1e-3, 12);
         let mut seen = Vec::new();
@@ -665,27 +707,9 @@ pub(crate) mod tests {
         assert!(slope(&[1.0, 1.0, 1.0]).abs() < 1e-12);
     }
 
-    /// 3-dimensional nonlinear manifold embedded in 60 dimensions.
-    pub(crate) fn manifold_data(n: usize, seed: u64) -> Vec<Vec<f32>> {
-        let mut rng = stream(seed, Stream::Operator);
-        let basis: Vec<Vec<f32>> = (0..3)
-            .map(|_| (0..60).map(|_| StandardNormal.sample(&mut rng)).collect())
-            .collect();
-        (0..n)
-            .map(|_| {
-                let t: Vec<f32> = (0..3).map(|_| StandardNormal.sample(&mut rng)).collect();
-                (0..60)
-                    .map(|j| {
-                        0.3 * (t[0] * basis[0][j] + t[1] * basis[1][j] + (t[2] * basis[2][j]).sin())
-                    })
-                    .collect()
-            })
-            .collect()
-    }
-
     #[test]
     fn held_out_error_falls_on_a_planted_manifold_and_is_deterministic() {
-        let data = manifold_data(600, 4);
+        let data = planted_manifold(600, 4);
         let ae = Autoencoder::new(60, 32, 3, &mut stream(1, Stream::Manifold));
         let config = schedule(3e-3, 60);
         let (trained, report) = train(&ae, &data, &config, &mut stream(1, Stream::Manifold));
