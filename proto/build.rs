@@ -10,6 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "poms/v1/experiments.proto",
         "poms/v1/log.proto",
         "poms/v1/checkpoint.proto",
+        "poms/v1/refit.proto",
     ];
     for proto in protos {
         println!("cargo:rerun-if-changed={proto}");
@@ -25,6 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .file_descriptor_set_path(out_dir.join("poms_v1_descriptor.bin"))
         // Batches are cloned for every (re-)send; `Bytes` makes that a reference count.
         .bytes(".poms.v1.EvaluationBatch.params")
+        .bytes(".poms.v1.RefitJob.rows")
         .compile_with_config(prost_config, &protos, &["."])?;
     Ok(())
 }

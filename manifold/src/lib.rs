@@ -29,12 +29,14 @@ pub mod adam;
 pub mod autoencoder;
 pub mod backprop;
 pub mod cores;
+pub mod golden;
 pub mod helper;
 pub mod linalg;
 pub mod pca;
 pub mod planted;
 pub mod rng;
 pub mod train;
+pub mod wire;
 
 use serde::{Deserialize, Serialize};
 

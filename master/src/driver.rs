@@ -14,7 +14,11 @@ use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{self, CheckpointError, codec};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::evaluator::{Evaluator, EvaluatorError};
-use crate::operators::{self, Candidate, Operator, Origin, RefitReport, RefitWatcher};
+use std::sync::Arc;
+
+use crate::operators::{
+    self, Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer,
+};
 use crate::rng::{self, ChaCha8Rng, Stream};
 
 /// What one iteration did (a row of `coverage.csv`).
@@ -165,6 +169,12 @@ impl Experiment {
     /// Reports every later refit's epochs to `watcher` (results do not change).
     pub fn watch_refits(&mut self, watcher: RefitWatcher) {
         self.operator.watch_refits(watcher);
+    }
+
+    /// Offers every later autoencoder refit to `trainer` (results do not change: it must
+    /// give the bits training here would, and a refit it cannot take is trained here).
+    pub fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
+        self.operator.train_refits_on(trainer);
     }
 
     /// The archive as it stands.

@@ -206,7 +206,8 @@ pub fn check_batch(batch: &v1::EvaluationBatch) -> Result<EnvSpec, MalformedBatc
 
 /// The `Hello` a worker named `worker_id` opens its stream with: its thread count, its
 /// package version and its golden rollouts (the master refuses one that differs from its
-/// own, see `poms_envs::golden`), with this build's fingerprint.
+/// own, see `poms_envs::golden`), with this build's fingerprint. It offers no refits
+/// (`golden_refit` 0); a worker that trains them sets its digest.
 pub fn hello(worker_id: &str, threads: u32, version: &str, golden: &[GoldenRollout]) -> v1::Hello {
     v1::Hello {
         worker_id: worker_id.to_owned(),
@@ -214,6 +215,7 @@ pub fn hello(worker_id: &str, threads: u32, version: &str, golden: &[GoldenRollo
         version: version.to_owned(),
         golden: golden.iter().map(golden_to_wire).collect(),
         build: poms_envs::golden::BUILD_FINGERPRINT.to_owned(),
+        golden_refit: 0,
     }
 }
 

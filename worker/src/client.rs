@@ -24,6 +24,8 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use poms_proto::auth::{self, BearerToken, TokenError};
 use poms_proto::wire;
 
+use crate::refits::Refits;
+
 /// Everything a worker needs to know.
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
@@ -171,12 +173,13 @@ async fn session(
     stats: &Arc<Mutex<WorkerStats>>,
 ) -> Result<SessionEnd, WorkerError> {
     let (outbox, outbox_rx) = mpsc::channel::<v1::WorkerMessage>(64);
-    let hello = poms_proto::wire::hello(
+    let mut hello = poms_proto::wire::hello(
         &config.worker_id,
         u32::try_from(config.threads).unwrap_or(u32::MAX),
         env!("CARGO_PKG_VERSION"),
         &config.golden,
     );
+    hello.golden_refit = poms_manifold::golden::golden_refit_digest();
     // The channel was just made with room for 64 messages: these two cannot fail.
     let _ = outbox.try_send(send_kind(worker_message::Kind::Hello(hello)));
     let _ = outbox.try_send(send_kind(worker_message::Kind::Credit(v1::Credit {
@@ -235,6 +238,7 @@ async fn session(
     ));
     let mut ticks = interval(heartbeat_every);
     let mut last_heard = Instant::now();
+    let refits = Refits::default();
 
     let end = loop {
         tokio::select! {
@@ -244,6 +248,14 @@ async fn session(
                     if work.send(batch).is_err() {
                         break SessionEnd::Lost("evaluator stopped".into());
                     }
+                }
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Refit(job)) })) => {
+                    last_heard = Instant::now();
+                    refits.start(&job, outbox.clone());
+                }
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::RefitCancel(cancel)) })) => {
+                    last_heard = Instant::now();
+                    refits.cancel(cancel.job_id);
                 }
                 Ok(Some(_)) => last_heard = Instant::now(),
                 Ok(None) => break SessionEnd::Lost("the master closed the stream".into()),
@@ -263,6 +275,7 @@ async fn session(
         }
     };
     drop(work);
+    refits.cancel_all();
     match compute.await {
         Ok(Ok(())) => {}
         Ok(Err(fatal)) => return Err(fatal),

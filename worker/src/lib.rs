@@ -7,10 +7,12 @@
 //! runs agree bit for bit.
 //!
 //! - [`client`]: the worker process: dial the master, hold the stream, evaluate, reconnect.
+//! - [`refits`]: autoencoder refits a master hands over (`serve --refits-on-workers`).
 //! - [`wire`], [`auth`]: the wire conversions and the bearer token, shared with the master
 //!   through `poms-proto` (re-exported here under their old paths).
 
 pub mod client;
+pub mod refits;
 
 pub use poms_envs::evaluate_batch;
 pub use poms_proto::{auth, wire};

@@ -6,7 +6,8 @@ use poms_proto::{pack_f32, unpack_f32, v1};
 
 use super::CheckpointError;
 use crate::archive::{Elite, GridArchive};
-use crate::manifold::autoencoder::{Autoencoder, Dense};
+use crate::manifold::autoencoder::Autoencoder;
+use crate::manifold::wire;
 use crate::manifold::linalg::Matrix;
 use crate::manifold::pca::Pca;
 use crate::rng::ChaCha8Rng;
@@ -22,35 +23,14 @@ fn packed(values: &[f32]) -> Vec<u8> {
 }
 
 /// A generator's exact position.
-pub fn rng_to_wire(rng: &ChaCha8Rng) -> v1::RngState {
-    v1::RngState {
-        seed: rng.get_seed().to_vec(),
-        stream: rng.get_stream(),
-        word_pos: rng.get_word_pos().to_le_bytes().to_vec(),
-    }
-}
+pub use crate::manifold::wire::rng_to_wire;
 
 /// The generator at the position `state` recorded; `name` names it in errors.
 pub fn rng_from_wire(
     state: Option<&v1::RngState>,
     name: &str,
 ) -> Result<ChaCha8Rng, CheckpointError> {
-    use rand::SeedableRng;
-    let state = state.ok_or_else(|| invalid(format!("the {name} random stream is missing")))?;
-    let seed: [u8; 32] = state
-        .seed
-        .as_slice()
-        .try_into()
-        .map_err(|_| invalid(format!("the {name} stream's seed is not 32 bytes")))?;
-    let word_pos: [u8; 16] = state
-        .word_pos
-        .as_slice()
-        .try_into()
-        .map_err(|_| invalid(format!("the {name} stream's position is not 16 bytes")))?;
-    let mut rng = ChaCha8Rng::from_seed(seed);
-    rng.set_stream(state.stream);
-    rng.set_word_pos(u128::from_le_bytes(word_pos));
-    Ok(rng)
+    wire::rng_from_wire(state, name).map_err(|e| invalid(e.0))
 }
 
 /// The archive's elites in first-filled order.
@@ -106,72 +86,18 @@ pub fn elites_from_wire(
     Ok(())
 }
 
-fn dense_to_wire(layer: &Dense) -> v1::DenseLayer {
-    v1::DenseLayer {
-        inputs: layer.inputs as u32,
-        outputs: layer.outputs as u32,
-        weight: packed(&layer.weight),
-        bias: packed(&layer.bias),
-    }
-}
-
-fn dense_from_wire(layer: &v1::DenseLayer, name: &str) -> Result<Dense, CheckpointError> {
-    let (inputs, outputs) = (layer.inputs as usize, layer.outputs as usize);
-    let weight = unpack_f32(&layer.weight, inputs * outputs)
-        .map_err(|e| invalid(format!("autoencoder {name} weights: {e}")))?;
-    let bias = unpack_f32(&layer.bias, outputs)
-        .map_err(|e| invalid(format!("autoencoder {name} biases: {e}")))?;
-    Ok(Dense {
-        inputs,
-        outputs,
-        weight,
-        bias,
-    })
-}
-
 /// The four layers of an autoencoder, encoder first.
-pub fn autoencoder_to_wire(ae: &Autoencoder) -> Vec<v1::DenseLayer> {
-    [&ae.enc_hidden, &ae.enc_latent, &ae.dec_hidden, &ae.dec_out]
-        .into_iter()
-        .map(dense_to_wire)
-        .collect()
-}
+pub use crate::manifold::wire::autoencoder_to_wire;
 
-/// The autoencoder of [`autoencoder_to_wire`], checked against the expected sizes.
+/// The autoencoder of [`autoencoder_to_wire`], checked against the spec's sizes.
 pub fn autoencoder_from_wire(
     layers: &[v1::DenseLayer],
     params: usize,
     hidden: usize,
     latent: usize,
 ) -> Result<Autoencoder, CheckpointError> {
-    let [a, b, c, d] = layers else {
-        return Err(invalid(format!(
-            "the autoencoder has {} layers, expected 4",
-            layers.len()
-        )));
-    };
-    let shapes = [
-        (a, "encoder hidden", params, hidden),
-        (b, "encoder latent", hidden, latent),
-        (c, "decoder hidden", latent, hidden),
-        (d, "decoder output", hidden, params),
-    ];
-    let mut dense = Vec::with_capacity(4);
-    for (layer, name, inputs, outputs) in shapes {
-        if (layer.inputs as usize, layer.outputs as usize) != (inputs, outputs) {
-            return Err(invalid(format!(
-                "autoencoder {name} layer is {}×{}, the spec makes it {inputs}×{outputs}",
-                layer.inputs, layer.outputs
-            )));
-        }
-        dense.push(dense_from_wire(layer, name)?);
-    }
-    let [enc_hidden, enc_latent, dec_hidden, dec_out]: [Dense; 4] = dense
-        .try_into()
-        .map_err(|_| invalid("autoencoder layers"))?;
-    Ok(Autoencoder::from_layers(
-        enc_hidden, enc_latent, dec_hidden, dec_out,
-    ))
+    wire::autoencoder_from_wire(layers, params, hidden, latent)
+        .map_err(|e| invalid(format!("{e} (from the spec)")))
 }
 
 /// A fitted PCA.

@@ -59,6 +59,12 @@ pub struct ServeArgs {
     /// this machine). A refit waits for a core rather than crowd the worker streams out.
     #[arg(long, default_value_t = 0)]
     refit_threads: usize,
+    /// Train autoencoder refits on workers (one whose golden refit matches this master's,
+    /// the one running the fewest) instead of on this machine: results stay the same,
+    /// bit for bit; a refit whose worker fails or leaves is trained here. Trust: a worker's
+    /// refit is not checked again, so use it with workers you run.
+    #[arg(long)]
+    refits_on_workers: bool,
     #[command(flatten)]
     memory: super::run::MemoryArgs,
 }
@@ -104,6 +110,7 @@ pub fn serve_command(args: ServeArgs) -> anyhow::Result<()> {
     config.max_message_bytes = args.max_message_mib << 20;
     config.resume = !args.no_resume;
     config.verify_share = args.verify_share;
+    config.refits_on_workers = args.refits_on_workers;
     config.limits = Limits {
         max_batch_size: args.max_batch_size,
         max_chunk: args.max_chunk,

@@ -24,7 +24,11 @@ use rand::RngExt;
 
 use super::mape_isolinedd::{iso_line_dd, other_elite};
 use super::poms::{LearnedManifold, ManifoldKind};
-use super::{Candidate, Operator, Origin, RefitReport, RefitWatcher, sampling, selection};
+use std::sync::Arc;
+
+use super::{
+    Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer, sampling, selection,
+};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::ManifoldSettings;
@@ -252,6 +256,10 @@ impl Operator for Dde {
 
     fn watch_refits(&mut self, watcher: RefitWatcher) {
         self.manifold.watch(watcher);
+    }
+
+    fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
+        self.manifold.train_on(trainer);
     }
 
     /// The bandit goes in `BanditState`: `counts` the counts, `values` the moving-average

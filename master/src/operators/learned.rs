@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use poms_proto::{pack_f32, unpack_f32, v1};
 
-use super::{Candidate, Origin, RefitDetail, RefitReport, RefitWatcher};
+use super::{Candidate, Origin, RefitDetail, RefitReport, RefitWatcher, RemoteTrainer};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{CheckpointError, codec};
 use crate::config::{LatentSpread, ManifoldSettings, Mixing, MixingErrors};
@@ -69,6 +69,8 @@ pub struct LearnedManifold {
     training_cells: HashSet<usize>,
     /// Who hears each refit's epochs, if anyone.
     watcher: Option<RefitWatcher>,
+    /// Where autoencoder refits are offered before they are trained here, if anywhere.
+    trainer: Option<Arc<dyn RemoteTrainer>>,
 }
 
 impl LearnedManifold {
@@ -87,7 +89,13 @@ impl LearnedManifold {
             training_set: Vec::new(),
             training_cells: HashSet::new(),
             watcher: None,
+            trainer: None,
         }
+    }
+
+    /// Offers every later autoencoder refit to `trainer`.
+    pub fn train_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
+        self.trainer = Some(trainer);
     }
 
     /// Reports every later refit's epochs to `watcher`.
@@ -191,11 +199,22 @@ impl LearnedManifold {
             config.test_share = 0.0;
         }
         let watcher = self.watcher.clone();
-        let (trained, report) = train_watched(&current, data, &config, rng, &mut |progress| {
+        let mut on_epoch = |progress| {
             watcher
                 .as_ref()
                 .map_or(ControlFlow::Continue(()), |w| w.notify(progress))
-        });
+        };
+        let elsewhere = self
+            .trainer
+            .as_ref()
+            .and_then(|t| t.train(&current, data, &config, rng, &mut on_epoch));
+        let (trained, report) = match elsewhere {
+            Some((trained, report, after)) => {
+                *rng = after;
+                (trained, report)
+            }
+            None => train_watched(&current, data, &config, rng, &mut on_epoch),
+        };
         let detail = RefitDetail {
             train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
             test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),

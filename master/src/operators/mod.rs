@@ -36,7 +36,8 @@ use std::sync::Arc;
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::{Algo, ExperimentSpec};
-use crate::manifold::train::EpochProgress;
+use crate::manifold::autoencoder::Autoencoder;
+use crate::manifold::train::{EpochProgress, TrainConfig, TrainReport};
 use crate::rng::ChaCha8Rng;
 
 /// Hears a refit's progress after every epoch, for people watching (a progress bar). It
@@ -61,6 +62,23 @@ impl std::fmt::Debug for RefitWatcher {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("RefitWatcher")
     }
+}
+
+/// Somewhere other than this thread to train an autoencoder refit (a worker, see
+/// `service::refit_desk`). It must give the bits training here would: the trained model,
+/// its report and the Manifold stream after it. `None`: train it here (nowhere to send
+/// it, or the other place failed, or `on_epoch` asked to stop).
+pub trait RemoteTrainer: Send + Sync + std::fmt::Debug {
+    /// Trains `start` on `rows` under `config` from the stream `rng`, reporting epochs
+    /// to `on_epoch`.
+    fn train(
+        &self,
+        start: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &ChaCha8Rng,
+        on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
+    ) -> Option<(Autoencoder, TrainReport, ChaCha8Rng)>;
 }
 
 /// How a candidate was made (logged per evaluation, and the basis of the mixing ratio).
@@ -148,6 +166,10 @@ pub trait Operator: Send {
     /// Reports the progress of every later refit to `watcher` (operators that learn nothing
     /// ignore it).
     fn watch_refits(&mut self, _watcher: RefitWatcher) {}
+
+    /// Offers every later autoencoder refit to `trainer` (operators that train none
+    /// ignore it).
+    fn train_refits_on(&mut self, _trainer: Arc<dyn RemoteTrainer>) {}
 
     /// The state a checkpoint must keep (learned models, bandit statistics); empty for
     /// operators that keep nothing between iterations.

@@ -10,7 +10,11 @@ use poms_envs::PolicyShape;
 use poms_proto::v1;
 
 pub use super::learned::{LearnedManifold, ManifoldKind, ParentCode};
-use super::{Candidate, Operator, Origin, RefitReport, RefitWatcher, sampling, selection};
+use std::sync::Arc;
+
+use super::{
+    Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer, sampling, selection,
+};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::ManifoldSettings;
@@ -144,6 +148,10 @@ impl Operator for LatentSearch {
 
     fn watch_refits(&mut self, watcher: RefitWatcher) {
         self.manifold.watch(watcher);
+    }
+
+    fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
+        self.manifold.train_on(trainer);
     }
 
     fn save_state(&self) -> v1::OperatorState {

@@ -35,6 +35,7 @@ use poms_proto::v1;
 use tokio::sync::mpsc::UnboundedSender;
 use tokio::sync::oneshot;
 
+use super::refit_desk::RefitDesk;
 use super::reply::Reply;
 use super::verification::{
     Claim, LocalJob, Rollback, Selector, VerificationStats, first_difference,
@@ -202,6 +203,9 @@ pub enum ResultOutcome {
 #[derive(Default)]
 pub struct Dispatcher {
     state: Mutex<State>,
+    /// Refit jobs: a desk of their own (they are not chunks of a batch), reached through
+    /// the dispatcher because every worker stream and experiment already holds it.
+    refits: Arc<RefitDesk>,
 }
 
 impl std::fmt::Debug for Dispatcher {
@@ -253,9 +257,15 @@ impl Dispatcher {
                             local: Some(jobs),
                             ..State::default()
                         }),
+                        refits: Arc::default(),
                     },
                 )
         })
+    }
+
+    /// The refit jobs' desk (`serve --refits-on-workers`).
+    pub fn refits(&self) -> &Arc<RefitDesk> {
+        &self.refits
     }
 
     /// Whether it verifies workers' answers (so a worker can be found wrong).

@@ -17,6 +17,7 @@
 pub mod auth;
 pub mod checkpoint_history;
 pub mod dispatcher;
+pub mod refit_desk;
 pub mod experiments_api;
 pub mod registry;
 pub mod remote_pool;
@@ -62,6 +63,9 @@ pub struct ServeConfig {
     /// Share of every worker's answers evaluated a second time before they are used
     /// (0 = trust every well-formed answer, 1 = audit every one); see [`verification`].
     pub verify_share: f64,
+    /// Hand autoencoder refits to workers whose golden refit matches this master's
+    /// (see [`refit_desk`]) instead of training them on this machine's cores.
+    pub refits_on_workers: bool,
 }
 
 /// Default [`ServeConfig::verify_share`]: about one answer in twenty is checked, so a
@@ -88,6 +92,7 @@ impl ServeConfig {
             },
             resume: true,
             verify_share: DEFAULT_VERIFY_SHARE,
+            refits_on_workers: false,
         }
     }
 }
@@ -215,6 +220,9 @@ pub async fn serve_with_dispatcher(
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServeError> {
     config.validate()?;
+    if config.refits_on_workers {
+        dispatcher.refits().enable(config.max_message_bytes);
+    }
     let registry = Arc::new(Registry::new(
         Arc::clone(&dispatcher),
         config.results_root.clone(),

@@ -502,12 +502,20 @@ fn run_experiment(
         let (experiment, outcome) = match start {
             Start::Fresh(mut experiment) => {
                 experiment.watch_refits(refit_publisher(entry));
+                if dispatcher.refits().enabled() {
+                    experiment.train_refits_on(dispatcher.refits().clone());
+                }
                 let outcome =
                     results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
                 (*experiment, outcome)
             }
             Start::Resumed(mut interrupted) => {
                 interrupted.experiment.watch_refits(refit_publisher(entry));
+                if dispatcher.refits().enabled() {
+                    interrupted
+                        .experiment
+                        .train_refits_on(dispatcher.refits().clone());
+                }
                 entry.set_snapshot(interrupted.experiment.archive());
                 let outcome =
                     results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);

@@ -171,8 +171,14 @@ impl v1::workers_server::Workers for WorkersApi {
         let worker = self
             .dispatcher
             .add_worker(&hello.worker_id, hello.threads, outbox.clone());
+        let takes_refits = self.dispatcher.refits().add_worker(
+            worker,
+            &hello.worker_id,
+            hello.golden_refit,
+            outbox.clone(),
+        );
         let mut condemned = self.dispatcher.disconnect_signal(worker);
-        tracing::info!(worker = %hello.worker_id, threads = hello.threads, build = %hello.build.chars().take(200).collect::<String>(), "worker joined");
+        tracing::info!(worker = %hello.worker_id, threads = hello.threads, takes_refits, build = %hello.build.chars().take(200).collect::<String>(), "worker joined");
         let dispatcher = Arc::clone(&self.dispatcher);
         let heartbeats = self.heartbeats;
         let mut stopping = self.stopping.clone();
@@ -222,6 +228,15 @@ impl v1::workers_server::Workers for WorkersApi {
                                         }
                                     }
                                 }
+                                Some(worker_message::Kind::RefitEpoch(report)) => {
+                                    dispatcher.refits().epoch(worker, &report);
+                                }
+                                Some(worker_message::Kind::RefitDone(done)) => {
+                                    let job = done.job_id;
+                                    if !dispatcher.refits().done(worker, done) {
+                                        tracing::warn!(worker = %name, job, "refit answer for a job this worker does not hold; dropped");
+                                    }
+                                }
                                 Some(worker_message::Kind::Heartbeat(_)) | None => {}
                                 Some(worker_message::Kind::Hello(_)) => {
                                     break "disconnected: a second hello".to_owned();
@@ -245,6 +260,7 @@ impl v1::workers_server::Workers for WorkersApi {
                     }
                 }
             };
+            dispatcher.refits().remove_worker(worker);
             let requeued = dispatcher.remove_worker(worker);
             if why.starts_with("disconnected") {
                 tracing::warn!(worker = %hello.worker_id, requeued, "worker {why}");

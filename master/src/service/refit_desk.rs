@@ -1,0 +1,259 @@
+//! Refits on workers (`serve --refits-on-workers`): the desk that hands an experiment's
+//! autoencoder refit to a worker and brings the answer back.
+//!
+//! A worker is eligible when its `Hello.golden_refit` equals this master's own digest
+//! ([`poms_manifold::golden`]): then its training gives this master's bits. A job goes to
+//! the eligible worker running the fewest refits (the lowest id on a tie). The experiment
+//! waits for the answer, passing the worker's epoch reports on to its watchers; when the
+//! worker answers with an error, an answer that does not fit the job, or goes away, the
+//! refit is trained here instead, from the same inputs, so the results never depend on
+//! where a refit ran. Answers are taken only from the worker that holds the job.
+
+use std::collections::{BTreeMap, HashMap};
+use std::ops::ControlFlow;
+use std::sync::Mutex;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use poms_proto::v1::{self, master_message};
+use tokio::sync::mpsc::UnboundedSender;
+
+use super::dispatcher::WorkerId;
+use crate::manifold::autoencoder::Autoencoder;
+use crate::manifold::train::{EpochProgress, TrainConfig, TrainReport};
+use crate::manifold::wire;
+use crate::operators::RemoteTrainer;
+use crate::rng::ChaCha8Rng;
+
+/// What a job's worker reported.
+#[derive(Debug)]
+enum Event {
+    Epoch(u64, f64),
+    Done(Box<v1::RefitDone>),
+    Lost(String),
+}
+
+#[derive(Debug)]
+struct Eligible {
+    name: String,
+    outbox: UnboundedSender<v1::MasterMessage>,
+    running: usize,
+}
+
+#[derive(Debug)]
+struct Job {
+    worker: WorkerId,
+    events: mpsc::Sender<Event>,
+}
+
+#[derive(Debug, Default)]
+struct State {
+    /// This master's golden refit digest, once `--refits-on-workers` enabled the desk.
+    digest: Option<u64>,
+    /// Largest message the worker streams carry, bytes: a larger job is trained here.
+    max_job_bytes: usize,
+    workers: BTreeMap<WorkerId, Eligible>,
+    jobs: HashMap<u64, Job>,
+    next_job: u64,
+}
+
+/// The refit jobs in flight and the workers that may take them.
+#[derive(Debug, Default)]
+pub struct RefitDesk {
+    state: Mutex<State>,
+}
+
+impl RefitDesk {
+    fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Lets refits go to workers whose golden refit matches this process's, in jobs of
+    /// at most `max_job_bytes`.
+    pub fn enable(&self, max_job_bytes: usize) {
+        let digest = poms_manifold::golden::golden_refit_digest();
+        let mut state = self.lock();
+        state.digest = Some(digest);
+        state.max_job_bytes = max_job_bytes;
+    }
+
+    /// Whether refits may go to workers at all.
+    pub fn enabled(&self) -> bool {
+        self.lock().digest.is_some()
+    }
+
+    /// Workers that may take refits now.
+    pub fn eligible_workers(&self) -> usize {
+        self.lock().workers.len()
+    }
+
+    /// A worker joined; it may take refits if the desk is enabled and `golden_refit` is
+    /// this master's digest. Returns whether it may.
+    pub fn add_worker(
+        &self,
+        worker: WorkerId,
+        name: &str,
+        golden_refit: u64,
+        outbox: UnboundedSender<v1::MasterMessage>,
+    ) -> bool {
+        let mut state = self.lock();
+        let Some(digest) = state.digest else {
+            return false;
+        };
+        if golden_refit != digest {
+            tracing::info!(worker = %name, "worker takes no refits: its golden refit differs from the master's (another CPU kernel, or an older worker)");
+            return false;
+        }
+        state.workers.insert(
+            worker,
+            Eligible {
+                name: name.to_owned(),
+                outbox,
+                running: 0,
+            },
+        );
+        true
+    }
+
+    /// A worker left: its jobs are trained by the master instead.
+    pub fn remove_worker(&self, worker: WorkerId) {
+        let mut state = self.lock();
+        state.workers.remove(&worker);
+        let lost: Vec<u64> = state
+            .jobs
+            .iter()
+            .filter(|(_, job)| job.worker == worker)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in lost {
+            if let Some(job) = state.jobs.remove(&id) {
+                let _ = job.events.send(Event::Lost("the worker left".into()));
+            }
+        }
+    }
+
+    /// A worker's progress report; ignored unless it holds the job.
+    pub fn epoch(&self, worker: WorkerId, report: &v1::RefitEpoch) {
+        let state = self.lock();
+        if let Some(job) = state.jobs.get(&report.job_id).filter(|j| j.worker == worker) {
+            let _ = job.events.send(Event::Epoch(report.epoch, report.test_loss));
+        }
+    }
+
+    /// A worker's answer; returns `false` (and drops it) unless the worker holds the job.
+    pub fn done(&self, worker: WorkerId, done: v1::RefitDone) -> bool {
+        let mut state = self.lock();
+        if state.jobs.get(&done.job_id).is_none_or(|j| j.worker != worker) {
+            return false;
+        }
+        let Some(job) = state.jobs.remove(&done.job_id) else {
+            return false;
+        };
+        if let Some(w) = state.workers.get_mut(&worker) {
+            w.running = w.running.saturating_sub(1);
+        }
+        let _ = job.events.send(Event::Done(Box::new(done)));
+        true
+    }
+
+    /// Sends a job to the least busy eligible worker; `None` when there is none.
+    fn send(
+        &self,
+        make: impl FnOnce(u64) -> v1::RefitJob,
+    ) -> Option<(u64, String, mpsc::Receiver<Event>)> {
+        let mut state = self.lock();
+        let (&worker, _) = state.workers.iter().min_by_key(|(id, w)| (w.running, **id))?;
+        state.next_job += 1;
+        let job_id = state.next_job;
+        let job = make(job_id);
+        let bytes = prost::Message::encoded_len(&job);
+        if bytes > state.max_job_bytes {
+            tracing::warn!(bytes, limit = state.max_job_bytes, "refit trained here: its job is larger than the largest message (raise --max-message-mib on the master and the workers)");
+            return None;
+        }
+        let message = v1::MasterMessage {
+            kind: Some(master_message::Kind::Refit(job)),
+        };
+        let eligible = state.workers.get_mut(&worker)?;
+        if eligible.outbox.send(message).is_err() {
+            return None;
+        }
+        eligible.running += 1;
+        let name = eligible.name.clone();
+        let (events, received) = mpsc::channel();
+        state.jobs.insert(job_id, Job { worker, events });
+        Some((job_id, name, received))
+    }
+
+    /// Forgets a job the experiment stopped waiting for and tells its worker to stop.
+    fn cancel(&self, job_id: u64) {
+        let mut state = self.lock();
+        if let Some(job) = state.jobs.remove(&job_id)
+            && let Some(w) = state.workers.get_mut(&job.worker)
+        {
+            w.running = w.running.saturating_sub(1);
+            let _ = w.outbox.send(v1::MasterMessage {
+                kind: Some(master_message::Kind::RefitCancel(v1::RefitCancel { job_id })),
+            });
+        }
+    }
+}
+
+/// How often a waiting experiment looks at its watcher (to notice a cancellation) when
+/// the worker reports nothing.
+const WATCH_EVERY: Duration = Duration::from_millis(500);
+
+impl RemoteTrainer for RefitDesk {
+    fn train(
+        &self,
+        start: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &ChaCha8Rng,
+        on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
+    ) -> Option<(Autoencoder, TrainReport, ChaCha8Rng)> {
+        let (job_id, worker, events) =
+            self.send(|job_id| wire::refit_job(job_id, start, rows, config, rng))?;
+        tracing::info!(worker = %worker, job = job_id, rows = rows.len(), "refit sent to a worker");
+        let held_out = config.test_share > 0.0;
+        let (mut epoch, mut loss) = (0, f64::NAN);
+        loop {
+            let event = match events.recv_timeout(WATCH_EVERY) {
+                Ok(event) => Some(event),
+                Err(mpsc::RecvTimeoutError::Timeout) => None,
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    Some(Event::Lost("the desk forgot the job".into()))
+                }
+            };
+            match event {
+                Some(Event::Epoch(e, l)) => (epoch, loss) = (e.min(config.max_epochs), l),
+                Some(Event::Done(done)) => {
+                    return match wire::refit_outcome(&done, start, config) {
+                        Ok(outcome) => Some(outcome),
+                        Err(problem) => {
+                            tracing::warn!(worker = %worker, job = job_id, %problem, "refit answer refused; training it here");
+                            None
+                        }
+                    };
+                }
+                Some(Event::Lost(why)) => {
+                    tracing::warn!(worker = %worker, job = job_id, "refit lost ({why}); training it here");
+                    return None;
+                }
+                None => {}
+            }
+            if epoch > 0 || event.is_none() {
+                let heard = on_epoch(EpochProgress {
+                    epoch,
+                    max_epochs: config.max_epochs,
+                    test_loss: loss,
+                    held_out,
+                });
+                if heard.is_break() {
+                    self.cancel(job_id);
+                    return None;
+                }
+            }
+        }
+    }
+}
