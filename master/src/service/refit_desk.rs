@@ -257,3 +257,109 @@ impl RemoteTrainer for RefitDesk {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::manifold::planted::planted_manifold;
+    use crate::manifold::rng::{Stream, stream};
+    use crate::manifold::train::train;
+    use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
+
+    type Trained = Option<(Autoencoder, TrainReport, ChaCha8Rng)>;
+
+    fn setup() -> (Arc<RefitDesk>, Autoencoder, Vec<Vec<f32>>, TrainConfig) {
+        let desk = Arc::new(RefitDesk::default());
+        desk.enable(64 << 20);
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
+        let config = TrainConfig {
+            max_epochs: 2,
+            ..TrainConfig::fast(8, 0.25)
+        };
+        (desk, ae, planted_manifold(24, 1), config)
+    }
+
+    fn join(desk: &RefitDesk, worker: WorkerId) -> UnboundedReceiver<v1::MasterMessage> {
+        let (outbox, inbox) = unbounded_channel();
+        let digest = poms_manifold::golden::golden_refit_digest();
+        assert!(desk.add_worker(worker, &format!("w{worker}"), digest, outbox));
+        inbox
+    }
+
+    /// Starts a refit on another thread, as an experiment thread would.
+    fn start(
+        desk: &Arc<RefitDesk>,
+        ae: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+    ) -> std::thread::JoinHandle<Trained> {
+        let (desk, ae, rows, config) = (Arc::clone(desk), ae.clone(), rows.to_vec(), *config);
+        std::thread::spawn(move || {
+            let rng = stream(2, Stream::Manifold);
+            desk.train(&ae, &rows, &config, &rng, &mut |_| ControlFlow::Continue(()))
+        })
+    }
+
+    fn job_of(inbox: &mut UnboundedReceiver<v1::MasterMessage>) -> v1::RefitJob {
+        match inbox.blocking_recv().and_then(|m| m.kind) {
+            Some(master_message::Kind::Refit(job)) => job,
+            other => panic!("expected a refit job, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn only_a_worker_with_the_master_s_golden_refit_takes_refits() {
+        let (desk, ..) = setup();
+        let (outbox, _inbox) = unbounded_channel();
+        assert!(!desk.add_worker(1, "old", 0, outbox.clone()));
+        assert!(!desk.add_worker(2, "other-cpu", 12345, outbox));
+        assert_eq!(desk.eligible_workers(), 0);
+        let off = RefitDesk::default();
+        let (outbox, _inbox) = unbounded_channel();
+        let digest = poms_manifold::golden::golden_refit_digest();
+        assert!(!off.add_worker(3, "w", digest, outbox), "not enabled");
+    }
+
+    #[test]
+    fn the_answer_is_taken_from_the_worker_holding_the_job_only() {
+        let (desk, ae, rows, config) = setup();
+        let mut inbox = join(&desk, 1);
+        let _other = join(&desk, 2);
+        let waiting = start(&desk, &ae, &rows, &config);
+        let job = job_of(&mut inbox);
+        let request = poms_manifold::wire::RefitRequest::from_wire(&job).expect("parses");
+        let mut rng = request.rng.clone();
+        let (trained, report) = train(&request.autoencoder, &request.rows, &request.config, &mut rng);
+        let answer = wire::refit_done(job.job_id, &trained, &report, &rng);
+        assert!(!desk.done(2, answer.clone()), "worker 2 does not hold the job");
+        assert!(desk.done(1, answer.clone()));
+        assert!(!desk.done(1, answer), "answered once");
+        let (got, got_report, _) = waiting.join().expect("thread").expect("trained remotely");
+        assert_eq!(got.flat_weights(), trained.flat_weights());
+        assert_eq!(got_report, report);
+    }
+
+    #[test]
+    fn a_job_whose_worker_leaves_or_fails_is_trained_here() {
+        let (desk, ae, rows, config) = setup();
+        let mut inbox = join(&desk, 1);
+        let waiting = start(&desk, &ae, &rows, &config);
+        let _ = job_of(&mut inbox);
+        desk.remove_worker(1);
+        assert!(waiting.join().expect("thread").is_none(), "left: train here");
+
+        let mut inbox = join(&desk, 2);
+        let waiting = start(&desk, &ae, &rows, &config);
+        let job = job_of(&mut inbox);
+        let failed = v1::RefitDone {
+            job_id: job.job_id,
+            error: "no memory".into(),
+            ..v1::RefitDone::default()
+        };
+        assert!(desk.done(2, failed));
+        assert!(waiting.join().expect("thread").is_none(), "failed: train here");
+        assert!(desk.send(|id| v1::RefitJob { job_id: id, ..job.clone() }).is_some());
+    }
+}
