@@ -1,34 +1,27 @@
 //! `serve --refits-on-workers`: a PoMS experiment's autoencoder refits are trained by the
 //! worker, and the results are the embedded run's, bit for bit.
 
-use poms_tests::{Server, assert_same_results, master, master_output, temp_dir};
+use poms_tests::{Server, assert_same_results, master, master_output, small_spec, temp_dir};
 
-const SPEC: [&str; 16] = [
-    "--env",
-    "striker2d",
-    "--algo",
-    "poms",
-    "--evals",
-    "1200",
-    "--seed",
-    "3",
-    "--initial-population",
-    "400",
-    "--batch-size",
-    "100",
-    "--iterations-per-loop",
-    "4",
-    "--ae-schedule",
-    "fast",
-];
+/// The distributed tests' small spec with PoMS in place of MAPE-Iso and quick refits:
+/// two loops after the initial population, so two refits.
+fn spec() -> Vec<String> {
+    let mut spec: Vec<String> = small_spec("1200", "3")
+        .into_iter()
+        .map(|arg| if arg == "mape-iso" { "poms".to_owned() } else { arg })
+        .collect();
+    spec.extend(["--ae-schedule".to_owned(), "fast".to_owned()]);
+    spec
+}
 
 #[test]
 fn refits_trained_on_a_worker_give_the_embedded_results() {
     let dir = temp_dir("refits-on-workers");
     let embedded = dir.join("embedded");
     let embedded_arg = embedded.to_string_lossy().into_owned();
+    let spec = spec();
     let mut run = vec!["run"];
-    run.extend(SPEC);
+    run.extend(spec.iter().map(String::as_str));
     run.extend(["--out", &embedded_arg, "--threads", "2"]);
     master(&run);
 
@@ -36,7 +29,7 @@ fn refits_trained_on_a_worker_give_the_embedded_results() {
     let mut worker = server.worker(&dir, "w0", &[]);
     worker.wait_for_line("connected to");
     let mut submit = vec!["submit", "--master", &server.url];
-    submit.extend(SPEC);
+    submit.extend(spec.iter().map(String::as_str));
     let id = String::from_utf8_lossy(&master(&submit).stdout)
         .trim()
         .to_owned();

@@ -6,11 +6,8 @@ use poms_proto::{pack_f32, unpack_f32, v1};
 
 use super::CheckpointError;
 use crate::archive::{Elite, GridArchive};
-use crate::manifold::autoencoder::Autoencoder;
-use crate::manifold::wire;
 use crate::manifold::linalg::Matrix;
 use crate::manifold::pca::Pca;
-use crate::rng::ChaCha8Rng;
 
 fn invalid(what: impl Into<String>) -> CheckpointError {
     CheckpointError::Invalid(what.into())
@@ -22,16 +19,11 @@ fn packed(values: &[f32]) -> Vec<u8> {
     out
 }
 
-/// A generator's exact position.
-pub use crate::manifold::wire::rng_to_wire;
-
-/// The generator at the position `state` recorded; `name` names it in errors.
-pub fn rng_from_wire(
-    state: Option<&v1::RngState>,
-    name: &str,
-) -> Result<ChaCha8Rng, CheckpointError> {
-    wire::rng_from_wire(state, name).map_err(|e| invalid(e.0))
-}
+// Random streams and autoencoders travel as they do in refit jobs (`poms_manifold::wire`);
+// their errors become `CheckpointError::Invalid`.
+pub use crate::manifold::wire::{
+    autoencoder_from_wire, autoencoder_to_wire, rng_from_wire, rng_to_wire,
+};
 
 /// The archive's elites in first-filled order.
 pub fn elites_to_wire(archive: &GridArchive) -> Vec<v1::ArchivedElite> {
@@ -84,20 +76,6 @@ pub fn elites_from_wire(
         }
     }
     Ok(())
-}
-
-/// The four layers of an autoencoder, encoder first.
-pub use crate::manifold::wire::autoencoder_to_wire;
-
-/// The autoencoder of [`autoencoder_to_wire`], checked against the spec's sizes.
-pub fn autoencoder_from_wire(
-    layers: &[v1::DenseLayer],
-    params: usize,
-    hidden: usize,
-    latent: usize,
-) -> Result<Autoencoder, CheckpointError> {
-    wire::autoencoder_from_wire(layers, params, hidden, latent)
-        .map_err(|e| invalid(format!("{e} (from the spec)")))
 }
 
 /// A fitted PCA.

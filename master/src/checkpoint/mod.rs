@@ -62,6 +62,12 @@ pub enum CheckpointError {
     Invalid(String),
 }
 
+impl From<crate::manifold::wire::WireError> for CheckpointError {
+    fn from(error: crate::manifold::wire::WireError) -> Self {
+        Self::Invalid(error.0)
+    }
+}
+
 /// Path of the checkpoint in results folder `dir`.
 pub fn path_in(dir: &Path) -> PathBuf {
     dir.join(CHECKPOINT_FILE)
