@@ -61,6 +61,9 @@
 //!   slots are then `slots / threads` workers, each running a batch's rollouts on its
 //!   earliest free threads, as `poms-worker` does;
 //! - POMS_BENCH_MAX_CHUNK: the master's `--max-chunk` (default 256);
+//! - POMS_BENCH_REFITS_ON_WORKERS=1: the master runs with `--refits-on-workers` and the
+//!   slots train the autoencoder refits they are sent, for real (default 0: the master
+//!   trains them);
 //! - POMS_BENCH_OUT: folder for `scale.csv` and `scale.png` (default docs/benchmarks;
 //!   a temporary folder under POMS_BENCH_SMOKE).
 

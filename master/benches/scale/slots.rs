@@ -28,6 +28,37 @@ use tokio_stream::wrappers::ReceiverStream;
 use super::sim::{self, Distribution, Model};
 use super::timer::Timer;
 
+/// POMS_BENCH_REFITS_ON_WORKERS=1: the master runs with `--refits-on-workers` and the
+/// slots train the refits they are sent for real (their CPU is then the child's, not the
+/// master's). An environment knob, so the child (which inherits it) and the master agree.
+pub fn refits_on_workers() -> Result<bool, String> {
+    Ok(super::mode::knob("POMS_BENCH_REFITS_ON_WORKERS", 0u8)? == 1)
+}
+
+/// Trains a refit job as `poms-worker` does (on its own thread) and answers it on `tx`.
+fn train_refit(job: v1::RefitJob, tx: mpsc::Sender<v1::WorkerMessage>) {
+    std::thread::spawn(move || {
+        let done = match poms_manifold::wire::RefitRequest::from_wire(&job) {
+            Ok(request) => {
+                let mut rng = request.rng.clone();
+                let (trained, report) = poms_manifold::train::train(
+                    &request.autoencoder,
+                    &request.rows,
+                    &request.config,
+                    &mut rng,
+                );
+                poms_manifold::wire::refit_done(request.job_id, &trained, &report, &rng)
+            }
+            Err(problem) => v1::RefitDone {
+                job_id: job.job_id,
+                error: problem.to_string(),
+                ..v1::RefitDone::default()
+            },
+        };
+        let _ = tx.blocking_send(message(worker_message::Kind::RefitDone(done)));
+    });
+}
+
 /// What the child was asked to run.
 #[derive(Debug, Clone)]
 pub struct ChildArgs {
@@ -115,12 +146,15 @@ async fn slot(
         .max_encoding_message_size(64 << 20);
     let (tx, rx) = mpsc::channel(64);
     let threads = args.worker_threads.max(1);
-    let hello = poms_proto::wire::hello(
+    let mut hello = poms_proto::wire::hello(
         &format!("sim{index}"),
         u32::try_from(threads).unwrap_or(u32::MAX),
         env!("CARGO_PKG_VERSION"),
         &poms_envs::golden::golden_rollouts(),
     );
+    if refits_on_workers()? {
+        hello.golden_refit = poms_manifold::golden::golden_refit_digest();
+    }
     let _ = tx.send(message(worker_message::Kind::Hello(hello))).await;
     let credit = args
         .prefetch
@@ -166,6 +200,9 @@ async fn slot(
                         let _ = done.await;
                         let _ = answered.send(result);
                     });
+                }
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Refit(job)) })) => {
+                    train_refit(job, tx.clone());
                 }
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Welcome(welcome)) })) => {
                     credit_in_results = welcome.credit_in_results;
