@@ -106,6 +106,13 @@ fn slot_list(name: &str, default: &[usize]) -> Result<Vec<usize>, Error> {
     }
 }
 
+/// POMS_BENCH_REFITS_ON_WORKERS=1: the master runs with `--refits-on-workers` and the
+/// slots train the refits they are sent for real (their CPU is then the child's, not the
+/// master's). An environment knob, so the child (which inherits it) and the master agree.
+fn refits_on_workers() -> Result<bool, String> {
+    Ok(mode::knob("POMS_BENCH_REFITS_ON_WORKERS", 0u8)? == 1)
+}
+
 /// Everything the sections share.
 struct Settings {
     smoke: bool,

@@ -176,7 +176,7 @@ pub fn measure(
     let url = format!("http://{}", listener.local_addr()?);
     let mut config = ServeConfig::new(results.path().to_owned());
     config.verify_share = 0.0;
-    config.refits_on_workers = super::slots::refits_on_workers()?;
+    config.refits_on_workers = super::refits_on_workers()?;
     config.limits.max_chunk = max_chunk;
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = runtime.spawn(serve_with_dispatcher(

@@ -28,13 +28,6 @@ use tokio_stream::wrappers::ReceiverStream;
 use super::sim::{self, Distribution, Model};
 use super::timer::Timer;
 
-/// POMS_BENCH_REFITS_ON_WORKERS=1: the master runs with `--refits-on-workers` and the
-/// slots train the refits they are sent for real (their CPU is then the child's, not the
-/// master's). An environment knob, so the child (which inherits it) and the master agree.
-pub fn refits_on_workers() -> Result<bool, String> {
-    Ok(super::mode::knob("POMS_BENCH_REFITS_ON_WORKERS", 0u8)? == 1)
-}
-
 /// Trains a refit job as `poms-worker` does (on its own thread) and answers it on `tx`.
 fn train_refit(job: v1::RefitJob, tx: mpsc::Sender<v1::WorkerMessage>) {
     std::thread::spawn(move || {
@@ -152,7 +145,7 @@ async fn slot(
         env!("CARGO_PKG_VERSION"),
         &poms_envs::golden::golden_rollouts(),
     );
-    if refits_on_workers()? {
+    if super::refits_on_workers()? {
         hello.golden_refit = poms_manifold::golden::golden_refit_digest();
     }
     let _ = tx.send(message(worker_message::Kind::Hello(hello))).await;
