@@ -274,6 +274,20 @@ pub fn wait_for_file_lines(path: &Path, lines: usize) {
     }
 }
 
+/// Waits (bounded by [`WAIT`]) until the file at `path` contains `needle`.
+pub fn wait_for_file_text(path: &Path, needle: &str) {
+    let deadline = Instant::now() + WAIT;
+    while !std::fs::read_to_string(path).is_ok_and(|text| text.contains(needle)) {
+        assert!(
+            Instant::now() < deadline,
+            "{} did not show `{needle}` within {WAIT:?}",
+            path.display()
+        );
+        // Bounded poll of a file the process appends to; not a fixed wait.
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// A `poms-master serve` on 127.0.0.1 with a free port.
 #[derive(Debug)]
 pub struct Server {
