@@ -315,6 +315,10 @@ pub fn refit_outcome(
         started_from.enc_hidden.outputs,
         started_from.enc_latent.outputs,
     )?;
+    if trained.flat_weights().iter().any(|w| !w.is_finite()) {
+        // Training here could end there too; then the master finds it out itself.
+        return Err(invalid("the trained autoencoder holds a weight that is not finite"));
+    }
     if done.epochs == 0 || done.epochs > config.max_epochs {
         return Err(invalid(format!(
             "`epochs` is {}, the job allowed 1 to {}",
@@ -461,6 +465,12 @@ mod tests {
             ..good.clone()
         };
         assert!(refit_outcome(&short_curve, &ae, &config).is_err());
+        let mut poisoned = good.clone();
+        let mut weights = unpack_f32(&poisoned.autoencoder[0].weight, 60 * 16).expect("packed");
+        weights[0] = f32::NAN;
+        poisoned.autoencoder[0].weight = packed(&weights);
+        let problem = refit_outcome(&poisoned, &ae, &config).expect_err("NaN weight");
+        assert!(problem.to_string().contains("not finite"), "{problem}");
         let failed = v1::RefitDone {
             error: "out of memory".into(),
             ..good
