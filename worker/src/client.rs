@@ -48,6 +48,9 @@ pub struct WorkerConfig {
     pub max_message_bytes: usize,
     /// This build's golden rollouts (see `poms_envs::golden`), sent in `Hello`.
     pub golden: Vec<poms_envs::golden::GoldenRollout>,
+    /// Whether to offer to train refits (`Hello.golden_refit`) for a master started with
+    /// `--refits-on-workers`.
+    pub refits: bool,
 }
 
 /// Why a worker stopped for good (transient failures are retried, not returned).
@@ -179,7 +182,9 @@ async fn session(
         env!("CARGO_PKG_VERSION"),
         &config.golden,
     );
-    hello.golden_refit = poms_manifold::golden::golden_refit_digest();
+    if config.refits {
+        hello.golden_refit = poms_manifold::golden::golden_refit_digest();
+    }
     // The channel was just made with room for 64 messages: these two cannot fail.
     let _ = outbox.try_send(send_kind(worker_message::Kind::Hello(hello)));
     let _ = outbox.try_send(send_kind(worker_message::Kind::Credit(v1::Credit {

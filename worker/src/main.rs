@@ -36,6 +36,10 @@ struct Args {
     /// Largest message accepted from the master, MiB.
     #[arg(long, default_value_t = 64)]
     max_message_mib: usize,
+    /// Take no autoencoder refits from a master started with `--refits-on-workers`
+    /// (rollouts only; the master trains the refits itself or on other workers).
+    #[arg(long)]
+    no_refits: bool,
     /// Test only: flip the lowest bit of this env's first golden descriptor value, to
     /// check that a master refuses a worker whose results differ from its own.
     #[arg(long, hide = true, value_name = "ENV")]
@@ -105,6 +109,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         max_backoff,
         max_message_bytes: args.max_message_mib.saturating_mul(1 << 20),
         golden,
+        refits: !args.no_refits,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

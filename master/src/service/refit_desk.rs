@@ -100,8 +100,12 @@ impl RefitDesk {
         let Some(digest) = state.digest else {
             return false;
         };
+        if golden_refit == 0 {
+            tracing::info!(worker = %name, "worker takes no refits: it offers none (--no-refits, or a worker older than refits)");
+            return false;
+        }
         if golden_refit != digest {
-            tracing::info!(worker = %name, "worker takes no refits: its golden refit differs from the master's (another CPU kernel, or an older worker)");
+            tracing::warn!(worker = %name, "worker takes no refits: its golden refit differs from the master's (its CPU picks other matrix kernels, or another build)");
             return false;
         }
         state.workers.insert(
