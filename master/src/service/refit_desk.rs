@@ -160,24 +160,32 @@ impl RefitDesk {
         true
     }
 
-    /// Sends a job to the least busy eligible worker; `None` when there is none.
+    /// Sends a job to the least busy eligible worker; `None` when there is none. The job
+    /// (a copy of the training set) is built outside the lock, which worker streams and
+    /// other experiments share.
     fn send(
         &self,
         make: impl FnOnce(u64) -> v1::RefitJob,
     ) -> Option<(u64, String, mpsc::Receiver<Event>)> {
-        let mut state = self.lock();
-        let (&worker, _) = state.workers.iter().min_by_key(|(id, w)| (w.running, **id))?;
-        state.next_job += 1;
-        let job_id = state.next_job;
+        let (job_id, max_job_bytes) = {
+            let mut state = self.lock();
+            if state.workers.is_empty() {
+                return None;
+            }
+            state.next_job += 1;
+            (state.next_job, state.max_job_bytes)
+        };
         let job = make(job_id);
         let bytes = prost::Message::encoded_len(&job);
-        if bytes > state.max_job_bytes {
-            tracing::warn!(bytes, limit = state.max_job_bytes, "refit trained here: its job is larger than the largest message (raise --max-message-mib on the master and the workers)");
+        if bytes > max_job_bytes {
+            tracing::warn!(bytes, limit = max_job_bytes, "refit trained here: its job is larger than the largest message (raise --max-message-mib on the master and the workers)");
             return None;
         }
         let message = v1::MasterMessage {
             kind: Some(master_message::Kind::Refit(job)),
         };
+        let mut state = self.lock();
+        let (&worker, _) = state.workers.iter().min_by_key(|(id, w)| (w.running, **id))?;
         let eligible = state.workers.get_mut(&worker)?;
         if eligible.outbox.send(message).is_err() {
             return None;
