@@ -16,7 +16,9 @@ pub fn planted_manifold(n: usize, seed: u64) -> Vec<Vec<f32>> {
         .map(|_| {
             let t: Vec<f32> = (0..3).map(|_| StandardNormal.sample(&mut rng)).collect();
             (0..60)
-                .map(|j| 0.3 * (t[0] * basis[0][j] + t[1] * basis[1][j] + (t[2] * basis[2][j]).sin()))
+                .map(|j| {
+                    0.3 * (t[0] * basis[0][j] + t[1] * basis[1][j] + (t[2] * basis[2][j]).sin())
+                })
                 .collect()
         })
         .collect()

@@ -462,8 +462,8 @@ pub fn autodiff_jacobian(ae: &Autoencoder, z: &[f64]) -> Vec<Vec<f64>> {
 pub(crate) mod tests {
     use super::*;
     use crate::Manifold;
-    use crate::rng::{Stream, stream};
     use crate::planted::planted_manifold;
+    use crate::rng::{Stream, stream};
     use rand_distr::{Distribution, StandardNormal};
 
     #[test]

@@ -144,7 +144,9 @@ fn autoencoder_of_its_own_sizes(layers: &[v1::DenseLayer]) -> Result<Autoencoder
         second.outputs as usize,
     );
     if params == 0 || hidden == 0 || latent == 0 {
-        return Err(invalid("autoencoder layers must have at least one input and output"));
+        return Err(invalid(
+            "autoencoder layers must have at least one input and output",
+        ));
     }
     autoencoder_from_wire(layers, params, hidden, latent)
 }
@@ -168,7 +170,9 @@ fn schedule_to_wire(config: &TrainConfig) -> v1::RefitSchedule {
 fn schedule_from_wire(schedule: Option<&v1::RefitSchedule>) -> Result<TrainConfig, WireError> {
     let s = schedule.ok_or_else(|| invalid("refit `schedule` is missing"))?;
     if !(s.learning_rate.is_finite() && s.learning_rate > 0.0) {
-        return Err(invalid("refit `schedule.learning_rate` must be a finite number above 0"));
+        return Err(invalid(
+            "refit `schedule.learning_rate` must be a finite number above 0",
+        ));
     }
     if !(1..=MAX_REFIT_EPOCHS).contains(&s.max_epochs) {
         return Err(invalid(format!(
@@ -190,7 +194,11 @@ fn schedule_from_wire(schedule: Option<&v1::RefitSchedule>) -> Result<TrainConfi
     let held_out = match v1::HeldOutRows::try_from(s.held_out) {
         Ok(v1::HeldOutRows::Oldest) => HeldOut::Oldest,
         Ok(v1::HeldOutRows::Random) => HeldOut::Random,
-        _ => return Err(invalid("refit `schedule.held_out` must be OLDEST or RANDOM")),
+        _ => {
+            return Err(invalid(
+                "refit `schedule.held_out` must be OLDEST or RANDOM",
+            ));
+        }
     };
     Ok(TrainConfig {
         learning_rate: s.learning_rate,
@@ -307,7 +315,10 @@ pub fn refit_outcome(
     config: &TrainConfig,
 ) -> Result<(Autoencoder, TrainReport, ChaCha8Rng), WireError> {
     if !done.error.is_empty() {
-        return Err(invalid(format!("the worker could not train it: {}", done.error)));
+        return Err(invalid(format!(
+            "the worker could not train it: {}",
+            done.error
+        )));
     }
     let trained = autoencoder_from_wire(
         &done.autoencoder,
@@ -317,7 +328,9 @@ pub fn refit_outcome(
     )?;
     if trained.flat_weights().iter().any(|w| !w.is_finite()) {
         // Training here could end there too; then the master finds it out itself.
-        return Err(invalid("the trained autoencoder holds a weight that is not finite"));
+        return Err(invalid(
+            "the trained autoencoder holds a weight that is not finite",
+        ));
     }
     if done.epochs == 0 || done.epochs > config.max_epochs {
         return Err(invalid(format!(
@@ -375,8 +388,12 @@ mod tests {
         assert_eq!(request.rows, rows);
         assert_eq!(request.config, config);
         let mut remote_rng = request.rng.clone();
-        let (remote, remote_report) =
-            train(&request.autoencoder, &request.rows, &request.config, &mut remote_rng);
+        let (remote, remote_report) = train(
+            &request.autoencoder,
+            &request.rows,
+            &request.config,
+            &mut remote_rng,
+        );
         let done = refit_done(request.job_id, &remote, &remote_report, &remote_rng);
         let (trained, report, rng_after) =
             refit_outcome(&done, &ae, &config).expect("an answer we made parses");
@@ -444,8 +461,13 @@ mod tests {
             ),
         ];
         for (job, expected) in cases {
-            let problem = RefitRequest::from_wire(&job).expect_err(expected).to_string();
-            assert!(problem.contains(expected), "`{problem}` should name {expected}");
+            let problem = RefitRequest::from_wire(&job)
+                .expect_err(expected)
+                .to_string();
+            assert!(
+                problem.contains(expected),
+                "`{problem}` should name {expected}"
+            );
         }
     }
 

@@ -365,6 +365,30 @@ pub fn small_spec(evals: &str, seed: &str) -> Vec<String> {
     .collect()
 }
 
+/// [`small_spec`] with PoMS in place of MAPE-Iso, then `extra` (the refit tests' flags).
+pub fn poms_spec(evals: &str, seed: &str, extra: &[&str]) -> Vec<String> {
+    small_spec(evals, seed)
+        .into_iter()
+        .map(|arg| {
+            if arg == "mape-iso" {
+                "poms".to_owned()
+            } else {
+                arg
+            }
+        })
+        .chain(extra.iter().map(|s| (*s).to_owned()))
+        .collect()
+}
+
+/// `submit` of `spec` (flags) to `url`; returns the experiment id.
+pub fn submit_spec(url: &str, spec: &[String]) -> String {
+    let mut args = vec!["submit", "--master", url];
+    args.extend(spec.iter().map(String::as_str));
+    String::from_utf8_lossy(&master(&args).stdout)
+        .trim()
+        .to_owned()
+}
+
 /// The plain files every finished run leaves in its results folder.
 pub const RUN_FILES: [&str; 4] = [
     "coverage.csv",

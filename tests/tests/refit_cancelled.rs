@@ -2,7 +2,9 @@
 //! (`RefitCancel`), the experiment ends `cancelled` without waiting for the refit, and
 //! the master does not train it either.
 
-use poms_tests::{Server, master, master_output, small_spec, temp_dir, wait_for_file_text};
+use poms_tests::{
+    Server, master, master_output, poms_spec, submit_spec, temp_dir, wait_for_file_text,
+};
 
 #[test]
 fn cancelling_an_experiment_stops_its_refit_on_the_worker() {
@@ -11,16 +13,12 @@ fn cancelling_an_experiment_stops_its_refit_on_the_worker() {
     let mut worker = server.worker(&dir, "w0", &[]);
     worker.wait_for_line("connected to");
     // The authors' first refit runs every one of its epochs: minutes, unless stopped.
-    let spec: Vec<String> = small_spec("1200", "6")
-        .into_iter()
-        .map(|arg| if arg == "mape-iso" { "poms".to_owned() } else { arg })
-        .chain(["--ae-schedule", "authors", "--ae-max-epochs", "1000000"].map(str::to_owned))
-        .collect();
-    let mut submit = vec!["submit", "--master", &server.url];
-    submit.extend(spec.iter().map(String::as_str));
-    let id = String::from_utf8_lossy(&master(&submit).stdout)
-        .trim()
-        .to_owned();
+    let spec = poms_spec(
+        "1200",
+        "6",
+        &["--ae-schedule", "authors", "--ae-max-epochs", "1000000"],
+    );
+    let id = submit_spec(&server.url, &spec);
     wait_for_file_text(&dir.join("w0.log"), "refit started");
     master(&["cancel", "--master", &server.url, &id]);
     let watched = master_output(&["watch", "--master", &server.url, &id]);

@@ -3,18 +3,18 @@
 //! and the results are the embedded run's, bit for bit.
 
 use poms_tests::{
-    Server, assert_same_results, master, master_output, small_spec, temp_dir, wait_for_file_text,
+    Server, assert_same_results, master, master_output, poms_spec, submit_spec, temp_dir,
+    wait_for_file_text,
 };
 
 /// The distributed tests' small spec with PoMS and refits long enough to be interrupted:
 /// the authors' schedule runs the first refit's every epoch (nothing held out).
 fn spec() -> Vec<String> {
-    let mut spec: Vec<String> = small_spec("1200", "4")
-        .into_iter()
-        .map(|arg| if arg == "mape-iso" { "poms".to_owned() } else { arg })
-        .collect();
-    spec.extend(["--ae-schedule", "authors", "--ae-max-epochs", "3000"].map(str::to_owned));
-    spec
+    poms_spec(
+        "1200",
+        "4",
+        &["--ae-schedule", "authors", "--ae-max-epochs", "3000"],
+    )
 }
 
 #[test]
@@ -31,11 +31,7 @@ fn a_refit_whose_worker_dies_is_trained_by_the_master() {
     let server = Server::start(&dir, "127.0.0.1:0", &["--refits-on-workers"]);
     let mut doomed = server.worker(&dir, "w0", &[]);
     doomed.wait_for_line("connected to");
-    let mut submit = vec!["submit", "--master", &server.url];
-    submit.extend(spec.iter().map(String::as_str));
-    let id = String::from_utf8_lossy(&master(&submit).stdout)
-        .trim()
-        .to_owned();
+    let id = submit_spec(&server.url, &spec);
     wait_for_file_text(&dir.join("w0.log"), "refit started");
     doomed.kill();
     let mut survivor = server.worker(&dir, "w1", &[]);
@@ -55,7 +51,10 @@ fn a_refit_whose_worker_dies_is_trained_by_the_master() {
         "the master trained the killed worker's refit itself:\n{master_log}"
     );
     let doomed_log = std::fs::read_to_string(dir.join("w0.log")).expect("w0 log");
-    assert!(!doomed_log.contains("refit done"), "killed before it finished:\n{doomed_log}");
+    assert!(
+        !doomed_log.contains("refit done"),
+        "killed before it finished:\n{doomed_log}"
+    );
     let survivor_log = std::fs::read_to_string(dir.join("w1.log")).expect("w1 log");
     assert_eq!(
         survivor_log.matches("refit done").count(),

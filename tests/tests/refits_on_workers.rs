@@ -1,17 +1,13 @@
 //! `serve --refits-on-workers`: a PoMS experiment's autoencoder refits are trained by the
 //! worker, and the results are the embedded run's, bit for bit.
 
-use poms_tests::{Server, assert_same_results, master, master_output, small_spec, temp_dir};
+use poms_tests::{
+    Server, assert_same_results, master, master_output, poms_spec, submit_spec, temp_dir,
+};
 
-/// The distributed tests' small spec with PoMS in place of MAPE-Iso and quick refits:
-/// two loops after the initial population, so two refits.
+/// Quick refits; two loops after the initial population, so two refits.
 fn spec() -> Vec<String> {
-    let mut spec: Vec<String> = small_spec("1200", "3")
-        .into_iter()
-        .map(|arg| if arg == "mape-iso" { "poms".to_owned() } else { arg })
-        .collect();
-    spec.extend(["--ae-schedule".to_owned(), "fast".to_owned()]);
-    spec
+    poms_spec("1200", "3", &["--ae-schedule", "fast"])
 }
 
 #[test]
@@ -28,11 +24,7 @@ fn refits_trained_on_a_worker_give_the_embedded_results() {
     let server = Server::start(&dir, "127.0.0.1:0", &["--refits-on-workers"]);
     let mut worker = server.worker(&dir, "w0", &[]);
     worker.wait_for_line("connected to");
-    let mut submit = vec!["submit", "--master", &server.url];
-    submit.extend(spec.iter().map(String::as_str));
-    let id = String::from_utf8_lossy(&master(&submit).stdout)
-        .trim()
-        .to_owned();
+    let id = submit_spec(&server.url, &spec);
     let watched = master_output(&["watch", "--master", &server.url, &id]);
     let stdout = String::from_utf8_lossy(&watched.stdout);
     assert!(watched.status.success(), "watch: {stdout}");

@@ -1,7 +1,7 @@
 //! `poms-worker --no-refits`: a worker that opts out gets no refit job from a master
 //! started with `--refits-on-workers`; the master trains the refits itself.
 
-use poms_tests::{Server, master, master_output, small_spec, temp_dir};
+use poms_tests::{Server, master_output, poms_spec, submit_spec, temp_dir};
 
 #[test]
 fn a_worker_started_with_no_refits_trains_none() {
@@ -9,19 +9,14 @@ fn a_worker_started_with_no_refits_trains_none() {
     let server = Server::start(&dir, "127.0.0.1:0", &["--refits-on-workers"]);
     let mut worker = server.worker(&dir, "w0", &["--no-refits"]);
     worker.wait_for_line("connected to");
-    let spec: Vec<String> = small_spec("800", "2")
-        .into_iter()
-        .map(|arg| if arg == "mape-iso" { "poms".to_owned() } else { arg })
-        .chain(["--ae-schedule".to_owned(), "fast".to_owned()])
-        .collect();
-    let mut submit = vec!["submit", "--master", &server.url];
-    submit.extend(spec.iter().map(String::as_str));
-    let id = String::from_utf8_lossy(&master(&submit).stdout)
-        .trim()
-        .to_owned();
+    let spec = poms_spec("800", "2", &["--ae-schedule", "fast"]);
+    let id = submit_spec(&server.url, &spec);
     let watched = master_output(&["watch", "--master", &server.url, &id]);
     let stdout = String::from_utf8_lossy(&watched.stdout);
-    assert!(watched.status.success() && stdout.contains("800/800 evals"), "{stdout}");
+    assert!(
+        watched.status.success() && stdout.contains("800/800 evals"),
+        "{stdout}"
+    );
     let (clean, _) = worker.terminate();
     assert!(clean, "worker exit");
     let master_log = std::fs::read_to_string(dir.join("master.log")).expect("master log");

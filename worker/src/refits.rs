@@ -96,7 +96,12 @@ fn train(
         config,
         mut rng,
     } = request;
-    tracing::info!(job = job_id, rows = rows.len(), max_epochs = config.max_epochs, "refit started");
+    tracing::info!(
+        job = job_id,
+        rows = rows.len(),
+        max_epochs = config.max_epochs,
+        "refit started"
+    );
     let started = Instant::now();
     let mut last_report = Instant::now();
     let (trained, report) = train_watched(&autoencoder, &rows, &config, &mut rng, &mut |p| {
@@ -118,7 +123,12 @@ fn train(
         tracing::info!(job = job_id, "refit stopped");
         return None;
     }
-    tracing::info!(job = job_id, epochs = report.epochs, seconds = started.elapsed().as_secs_f64(), "refit done");
+    tracing::info!(
+        job = job_id,
+        epochs = report.epochs,
+        seconds = started.elapsed().as_secs_f64(),
+        "refit done"
+    );
     Some(refit_done(job_id, &trained, &report, &rng))
 }
 

@@ -17,8 +17,8 @@
 pub mod auth;
 pub mod checkpoint_history;
 pub mod dispatcher;
-pub mod refit_desk;
 pub mod experiments_api;
+pub mod refit_desk;
 pub mod registry;
 pub mod remote_pool;
 mod reply;

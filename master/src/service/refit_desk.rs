@@ -139,15 +139,25 @@ impl RefitDesk {
     /// A worker's progress report; ignored unless it holds the job.
     pub fn epoch(&self, worker: WorkerId, report: &v1::RefitEpoch) {
         let state = self.lock();
-        if let Some(job) = state.jobs.get(&report.job_id).filter(|j| j.worker == worker) {
-            let _ = job.events.send(Event::Epoch(report.epoch, report.test_loss));
+        if let Some(job) = state
+            .jobs
+            .get(&report.job_id)
+            .filter(|j| j.worker == worker)
+        {
+            let _ = job
+                .events
+                .send(Event::Epoch(report.epoch, report.test_loss));
         }
     }
 
     /// A worker's answer; returns `false` (and drops it) unless the worker holds the job.
     pub fn done(&self, worker: WorkerId, done: v1::RefitDone) -> bool {
         let mut state = self.lock();
-        if state.jobs.get(&done.job_id).is_none_or(|j| j.worker != worker) {
+        if state
+            .jobs
+            .get(&done.job_id)
+            .is_none_or(|j| j.worker != worker)
+        {
             return false;
         }
         let Some(job) = state.jobs.remove(&done.job_id) else {
@@ -178,14 +188,21 @@ impl RefitDesk {
         let job = make(job_id);
         let bytes = prost::Message::encoded_len(&job);
         if bytes > max_job_bytes {
-            tracing::warn!(bytes, limit = max_job_bytes, "refit trained here: its job is larger than the largest message (raise --max-message-mib on the master and the workers)");
+            tracing::warn!(
+                bytes,
+                limit = max_job_bytes,
+                "refit trained here: its job is larger than the largest message (raise --max-message-mib on the master and the workers)"
+            );
             return None;
         }
         let message = v1::MasterMessage {
             kind: Some(master_message::Kind::Refit(job)),
         };
         let mut state = self.lock();
-        let (&worker, _) = state.workers.iter().min_by_key(|(id, w)| (w.running, **id))?;
+        let (&worker, _) = state
+            .workers
+            .iter()
+            .min_by_key(|(id, w)| (w.running, **id))?;
         let eligible = state.workers.get_mut(&worker)?;
         if eligible.outbox.send(message).is_err() {
             return None;
@@ -205,7 +222,9 @@ impl RefitDesk {
         {
             w.running = w.running.saturating_sub(1);
             let _ = w.outbox.send(v1::MasterMessage {
-                kind: Some(master_message::Kind::RefitCancel(v1::RefitCancel { job_id })),
+                kind: Some(master_message::Kind::RefitCancel(v1::RefitCancel {
+                    job_id,
+                })),
             });
         }
     }
@@ -310,7 +329,13 @@ mod tests {
         let (desk, ae, rows, config) = (Arc::clone(desk), ae.clone(), rows.to_vec(), *config);
         std::thread::spawn(move || {
             let rng = stream(2, Stream::Manifold);
-            desk.train(&ae, &rows, &config, &rng, &mut |_| ControlFlow::Continue(()))
+            desk.train(
+                &ae,
+                &rows,
+                &config,
+                &rng,
+                &mut |_| ControlFlow::Continue(()),
+            )
         })
     }
 
@@ -343,9 +368,17 @@ mod tests {
         let job = job_of(&mut inbox);
         let request = poms_manifold::wire::RefitRequest::from_wire(&job).expect("parses");
         let mut rng = request.rng.clone();
-        let (trained, report) = train(&request.autoencoder, &request.rows, &request.config, &mut rng);
+        let (trained, report) = train(
+            &request.autoencoder,
+            &request.rows,
+            &request.config,
+            &mut rng,
+        );
         let answer = wire::refit_done(job.job_id, &trained, &report, &rng);
-        assert!(!desk.done(2, answer.clone()), "worker 2 does not hold the job");
+        assert!(
+            !desk.done(2, answer.clone()),
+            "worker 2 does not hold the job"
+        );
         assert!(desk.done(1, answer.clone()));
         assert!(!desk.done(1, answer), "answered once");
         let (got, got_report, _) = waiting.join().expect("thread").expect("trained remotely");
@@ -360,7 +393,10 @@ mod tests {
         let waiting = start(&desk, &ae, &rows, &config);
         let _ = job_of(&mut inbox);
         desk.remove_worker(1);
-        assert!(waiting.join().expect("thread").is_none(), "left: train here");
+        assert!(
+            waiting.join().expect("thread").is_none(),
+            "left: train here"
+        );
 
         let mut inbox = join(&desk, 2);
         let waiting = start(&desk, &ae, &rows, &config);
@@ -371,7 +407,16 @@ mod tests {
             ..v1::RefitDone::default()
         };
         assert!(desk.done(2, failed));
-        assert!(waiting.join().expect("thread").is_none(), "failed: train here");
-        assert!(desk.send(|id| v1::RefitJob { job_id: id, ..job.clone() }).is_some());
+        assert!(
+            waiting.join().expect("thread").is_none(),
+            "failed: train here"
+        );
+        assert!(
+            desk.send(|id| v1::RefitJob {
+                job_id: id,
+                ..job.clone()
+            })
+            .is_some()
+        );
     }
 }
