@@ -256,7 +256,7 @@ async fn session(
                 }
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Refit(job)) })) => {
                     last_heard = Instant::now();
-                    refits.start(&job, outbox.clone());
+                    refits.start(job, outbox.clone());
                 }
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::RefitCancel(cancel)) })) => {
                     last_heard = Instant::now();

@@ -28,29 +28,28 @@ fn message(kind: worker_message::Kind) -> v1::WorkerMessage {
 }
 
 impl Refits {
-    /// Starts training `job`, reporting to `outbox`; a job that does not parse is answered
-    /// at once with the problem.
-    pub fn start(&self, job: &v1::RefitJob, outbox: mpsc::Sender<v1::WorkerMessage>) {
+    /// Starts training `job` on a thread of its own, reporting to `outbox`; a job that
+    /// does not parse is answered with the problem. The job (up to the largest message)
+    /// is unpacked on that thread too, not on the stream's task.
+    pub fn start(&self, job: v1::RefitJob, outbox: mpsc::Sender<v1::WorkerMessage>) {
         let job_id = job.job_id;
-        let request = match RefitRequest::from_wire(job) {
-            Ok(request) => request,
-            Err(problem) => {
-                tracing::warn!(job = job_id, %problem, "refit job refused");
-                let _ = outbox.try_send(message(worker_message::Kind::RefitDone(v1::RefitDone {
-                    job_id,
-                    error: problem.to_string(),
-                    ..v1::RefitDone::default()
-                })));
-                return;
-            }
-        };
         let stop = Arc::new(AtomicBool::new(false));
         self.lock().insert(job_id, Arc::clone(&stop));
         let running = self.clone();
         let spawned = std::thread::Builder::new()
             .name("poms-refit".into())
             .spawn(move || {
-                let done = train(request, &stop, &outbox);
+                let done = match RefitRequest::from_wire(&job) {
+                    Ok(request) => train(request, &stop, &outbox),
+                    Err(problem) => {
+                        tracing::warn!(job = job_id, %problem, "refit job refused");
+                        Some(v1::RefitDone {
+                            job_id,
+                            error: problem.to_string(),
+                            ..v1::RefitDone::default()
+                        })
+                    }
+                };
                 running.lock().remove(&job_id);
                 if let Some(done) = done {
                     // A closed stream (the session ended) loses the answer; the master
@@ -151,7 +150,7 @@ mod tests {
         };
         let rng = stream(4, Stream::Manifold);
         let (outbox, mut inbox) = mpsc::channel(64);
-        Refits::default().start(&refit_job(7, &ae, &rows, &config, &rng), outbox);
+        Refits::default().start(refit_job(7, &ae, &rows, &config, &rng), outbox);
         let done = loop {
             match inbox.blocking_recv().and_then(|m| m.kind) {
                 Some(worker_message::Kind::RefitDone(done)) => break done,
@@ -171,7 +170,7 @@ mod tests {
     #[test]
     fn a_job_that_does_not_parse_is_answered_with_the_problem() {
         let (outbox, mut inbox) = mpsc::channel(4);
-        Refits::default().start(&v1::RefitJob::default(), outbox);
+        Refits::default().start(v1::RefitJob::default(), outbox);
         match inbox.blocking_recv().and_then(|m| m.kind) {
             Some(worker_message::Kind::RefitDone(done)) => {
                 assert!(done.error.contains("layers"), "{}", done.error);

@@ -501,21 +501,13 @@ fn run_experiment(
         };
         let (experiment, outcome) = match start {
             Start::Fresh(mut experiment) => {
-                experiment.watch_refits(refit_publisher(entry));
-                if dispatcher.refits().enabled() {
-                    experiment.train_refits_on(dispatcher.refits().clone());
-                }
+                hook_refits(&mut experiment, entry, dispatcher);
                 let outcome =
                     results::run_into(&mut experiment, &mut pool, &entry.dir, &mut publisher);
                 (*experiment, outcome)
             }
             Start::Resumed(mut interrupted) => {
-                interrupted.experiment.watch_refits(refit_publisher(entry));
-                if dispatcher.refits().enabled() {
-                    interrupted
-                        .experiment
-                        .train_refits_on(dispatcher.refits().clone());
-                }
+                hook_refits(&mut interrupted.experiment, entry, dispatcher);
                 entry.set_snapshot(interrupted.experiment.archive());
                 let outcome =
                     results::resume_into(&mut interrupted, &mut pool, &entry.dir, &mut publisher);
@@ -631,6 +623,15 @@ const MAX_NOTES: usize = 16;
 
 /// Publishes every refit epoch to the experiment's watchers, and abandons the refit once
 /// the experiment is cancelled (a refit at the paper's schedule can take minutes).
+/// Publishes `experiment`'s refit epochs to its watchers and, under
+/// `--refits-on-workers`, offers its refits to the workers.
+fn hook_refits(experiment: &mut Experiment, entry: &Arc<Entry>, dispatcher: &Arc<Dispatcher>) {
+    experiment.watch_refits(refit_publisher(entry));
+    if dispatcher.refits().enabled() {
+        experiment.train_refits_on(dispatcher.refits().clone());
+    }
+}
+
 fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
     let entry = Arc::clone(entry);
     RefitWatcher::new(move |epoch| {
