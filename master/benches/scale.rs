@@ -3,7 +3,8 @@
 //! Run: `cargo bench -p poms-master --bench scale [-- SECTION...]`, sections:
 //! - `single`: one PoMS experiment at the paper's schedule (2,000 initial policies, then
 //!   loops of 100 iterations of 200 children, a refit before each loop), from 1 to 512
-//!   slots, with the bound its synchronous schedule sets (see `scale/bound.rs`) beside the
+//!   slots, with the bound its synchronous schedule sets and the online bound (no
+//!   dispatcher knows a rollout's length before it runs; see `scale/bound.rs`) beside the
 //!   measured utilisation;
 //! - `sweep`: 40 experiments at once (the 8 algorithms × seeds 1–5) of 4,000 evaluations,
 //!   rollouts ×20, from 64 to 512 slots: where the master runs out of CPU;
@@ -284,20 +285,25 @@ fn check(point: &run::Point, specs: &[ExperimentSpec]) -> Result<(), Error> {
     Ok(())
 }
 
-fn row(name: &str, point: &run::Point, bound: Option<f64>, between: Option<(f64, f64, f64)>) {
+/// `bound`: the clairvoyant and the online bound's utilisation.
+fn row(name: &str, point: &run::Point, bound: Option<(f64, f64)>, between: Option<bound::Between>) {
     println!(
         "| {name} | {} | {:.0} | {:.1}% | {} | {:.1} | {:.2} | {:.1} s |",
         point.slots,
         point.rate(),
         100.0 * point.utilisation(),
         match (bound, between) {
-            (Some(b), Some((took, least, _))) => format!(
-                "bound {:.1}%: measured/bound {:.2}; between refits {:.2} ({:.1} s, least {:.1} s)",
+            (Some((b, online)), Some(between)) => format!(
+                "bound {:.1}% (online {:.1}%): measured/bound {:.2} (online {:.2}); between refits {:.2}, online {:.2} ({:.1} s, least {:.1} s, online {:.1} s)",
                 100.0 * b,
+                100.0 * online,
                 point.utilisation() / b,
-                least / took,
-                took,
-                least
+                point.utilisation() / online,
+                between.least / between.took,
+                between.least_online / between.took,
+                between.took,
+                between.least,
+                between.least_online
             ),
             _ => format!("steady {:.1}%", 100.0 * point.steady_utilisation()),
         },
@@ -328,6 +334,7 @@ fn single(
         slot_list("POMS_BENCH_SLOTS", &[1, 2, 4, 8, 16, 32, 64, 128, 256, 512])?
     };
     settings.shape(&mut spec);
+    bound::check_online_makespan()?;
     let schedule = bound::embedded(&spec, distribution, settings.model)?;
     println!(
         "\nsingle: {} {} evaluations embedded: serial work {:.2} s ({:.2} s of it refits, {:.1} ms per other iteration; CPU {:.2} s), rollouts {:.1} slot-s",
@@ -342,6 +349,7 @@ fn single(
     println!("{TABLE_HEADER}");
     let (mut measured, mut bounds) = (Vec::new(), Vec::new());
     let (mut between_measured, mut between_bound) = (Vec::new(), Vec::new());
+    let mut between_online = Vec::new();
     for &s in &slots {
         let point = run::measure(
             std::slice::from_ref(&spec),
@@ -357,12 +365,13 @@ fn single(
             return Err(format!("{s} slots: the results differ from the embedded run's").into());
         }
         let b = schedule.bound_utilisation(s);
+        let online = schedule.online_bound_utilisation(s);
         let between = point
             .iterations
             .values()
             .next()
             .map(|measured| bound::between_refits(&schedule, measured, s));
-        row("single", &point, Some(b), between);
+        row("single", &point, Some((b, online)), between);
         if let Some(measured) = point.iterations.values().next() {
             let quantiles = |times: &[(f64, bool)]| {
                 let mut t: Vec<f64> = times.iter().filter(|x| !x.1).map(|x| 1e3 * x.0).collect();
@@ -385,12 +394,13 @@ fn single(
                 quantiles(&schedule.iterations)
             );
         }
-        csv.push(run::csv_row("single", &point, Some(b), between));
+        csv.push(run::csv_row("single", &point, Some((b, online)), between));
         measured.push((s, point.utilisation()));
         bounds.push((s, b));
-        if let Some((took, least, work)) = between {
-            between_measured.push((s, work / (s as f64 * took)));
-            between_bound.push((s, work / (s as f64 * least)));
+        if let Some(b) = between {
+            between_measured.push((s, b.work / (s as f64 * b.took)));
+            between_bound.push((s, b.work / (s as f64 * b.least)));
+            between_online.push((s, b.work / (s as f64 * b.least_online)));
         }
     }
     lines.push(plot::Line {
@@ -418,6 +428,12 @@ fn single(
         label: "same, iterations between refits, bound".into(),
         points: between_bound,
         colour: plot::colour(3),
+        dashed: true,
+    });
+    lines.push(plot::Line {
+        label: "same, iterations between refits, online bound (durations unknown)".into(),
+        points: between_online,
+        colour: plot::colour(6),
         dashed: true,
     });
     Ok(())

@@ -11,6 +11,13 @@
 //! U_bound(S) = Σ rollout time / (S · T_bound(S))        (the Amdahl figure)
 //! ```
 //!
+//! `max(sum / S, longest)` needs a clairvoyant dispatcher: one that knows each rollout's
+//! duration before it runs. No dispatcher does, so beside it is the **online** bound: the
+//! makespan of the best list schedule that does not know durations, each slot taking the
+//! next child (in candidate order) the instant it is free, with no message costs. The gap
+//! between the two is the schedule's (the variance of rollout lengths); the gap between the
+//! online bound and the measured time is the service's.
+//!
 //! The embedded run's files are also the reference every distributed run must equal.
 
 use std::time::{Duration, Instant};
@@ -61,6 +68,8 @@ pub struct Schedule {
     pub cpu: f64,
     /// Per batch: (sum of rollout times, longest), seconds.
     pub batches: Vec<(f64, f64)>,
+    /// Per batch: each child's rollout time in candidate order, seconds.
+    pub rollouts: Vec<Vec<f64>>,
     /// Per iteration, from the embedded run's log: seconds since the previous one, and
     /// whether a refit opened it.
     pub iterations: Vec<(f64, bool)>,
@@ -82,6 +91,21 @@ impl Schedule {
                 .iter()
                 .map(|&(sum, longest)| (sum / slots as f64).max(longest))
                 .sum::<f64>()
+    }
+
+    /// The shortest wall time `slots` slots could take under online dispatch.
+    pub fn online_bound_seconds(&self, slots: usize) -> f64 {
+        self.serial
+            + self
+                .rollouts
+                .iter()
+                .map(|times| online_makespan(times, slots))
+                .sum::<f64>()
+    }
+
+    /// The best utilisation `slots` slots could reach under online dispatch.
+    pub fn online_bound_utilisation(&self, slots: usize) -> f64 {
+        self.work() / (slots as f64 * self.online_bound_seconds(slots))
     }
 
     /// The best utilisation `slots` slots could reach (the Amdahl figure).
@@ -145,6 +169,11 @@ pub fn embedded(
                 )
             })
             .collect(),
+        rollouts: evaluator
+            .batches
+            .iter()
+            .map(|(_, _, times)| times.clone())
+            .collect(),
         digest: super::run::digest(&run)?,
         iterations: iteration_times(&run)?,
     })
@@ -167,29 +196,81 @@ pub fn iteration_times(
     Ok(times)
 }
 
+/// The makespan of `times` on `slots` slots when each slot, the moment it is free, takes
+/// the next rollout in order (greedy list scheduling, no message costs).
+pub fn online_makespan(times: &[f64], slots: usize) -> f64 {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    // Free times as integer nanoseconds, so the heap orders them exactly.
+    let mut free: BinaryHeap<Reverse<u64>> = (0..slots.max(1)).map(|_| Reverse(0)).collect();
+    let mut makespan = 0u64;
+    for &t in times {
+        let Some(Reverse(start)) = free.pop() else {
+            break;
+        };
+        let end = start + (t * 1e9).round() as u64;
+        makespan = makespan.max(end);
+        free.push(Reverse(end));
+    }
+    makespan as f64 * 1e-9
+}
+
 /// Between refits: the measured seconds of the iterations no refit opened (`measured`,
 /// from the distributed run's log), the least they could take with `slots` slots (the
 /// embedded run's time for the same iterations plus their rollouts' least makespan), and
 /// their rollout time (slot-seconds).
-pub fn between_refits(
-    schedule: &Schedule,
-    measured: &[(f64, bool)],
-    slots: usize,
-) -> (f64, f64, f64) {
-    let mut took = 0.0;
-    let mut least = 0.0;
-    let mut work = 0.0;
-    for ((&(embedded, refit), &(sum, longest)), &(distributed, _)) in schedule
+pub fn between_refits(schedule: &Schedule, measured: &[(f64, bool)], slots: usize) -> Between {
+    let mut between = Between::default();
+    for (((&(embedded, refit), &(sum, longest)), times), &(distributed, _)) in schedule
         .iterations
         .iter()
         .zip(&schedule.batches)
+        .zip(&schedule.rollouts)
         .zip(measured)
     {
         if !refit {
-            took += distributed;
-            least += embedded + (sum / slots as f64).max(longest);
-            work += sum;
+            between.took += distributed;
+            between.least += embedded + (sum / slots as f64).max(longest);
+            between.least_online += embedded + online_makespan(times, slots);
+            between.work += sum;
         }
     }
-    (took, least, work)
+    between
+}
+
+/// The iterations no refit opened, summed (seconds, slot-seconds for `work`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Between {
+    /// Measured.
+    pub took: f64,
+    /// The clairvoyant bound (`max(sum / S, longest)` per iteration).
+    pub least: f64,
+    /// The online bound ([`online_makespan`] per iteration).
+    pub least_online: f64,
+    /// Rollout time.
+    pub work: f64,
+}
+
+/// Checks [`online_makespan`] on hand-made cases (run at the start of `single`: this bench
+/// has no test harness).
+pub fn check_online_makespan() -> Result<(), String> {
+    let cases: [(&[f64], usize, f64); 4] = [
+        // Two slots: 3 and 1 start at 0; 2 starts when 1 ends, at 1, and ends at 3.
+        (&[3.0, 1.0, 2.0], 2, 3.0),
+        // A long child last cannot be balanced: 1 and 1 on two slots, then 4 from 1 to 5.
+        (&[1.0, 1.0, 4.0], 2, 5.0),
+        // One slot: the sum.
+        (&[1.0, 2.0, 3.0], 1, 6.0),
+        // More slots than children: the longest.
+        (&[1.0, 2.0], 8, 2.0),
+    ];
+    for (times, slots, want) in cases {
+        let got = online_makespan(times, slots);
+        if (got - want).abs() > 1e-9 {
+            return Err(format!(
+                "online_makespan({times:?}, {slots}) = {got}, want {want}"
+            ));
+        }
+    }
+    Ok(())
 }

@@ -302,11 +302,11 @@ async fn submit_and_follow(
 pub fn csv_row(
     scenario: &str,
     point: &Point,
-    bound: Option<f64>,
-    between: Option<(f64, f64, f64)>,
+    bound: Option<(f64, f64)>,
+    between: Option<super::bound::Between>,
 ) -> String {
     format!(
-        "{scenario},{},{},{:.3},{:.1},{:.4},{:.4},{:.2},{:.3},{:.3},{},{}",
+        "{scenario},{},{},{:.3},{:.1},{:.4},{:.4},{:.2},{:.3},{:.3},{},{},{},{}",
         point.slots,
         point.evaluations,
         point.wall,
@@ -316,13 +316,12 @@ pub fn csv_row(
         point.cpu_per_evaluation(),
         point.slots_cpu,
         point.first_done,
-        bound.map_or_else(String::new, |b| format!("{b:.4}")),
-        between.map_or_else(String::new, |(took, least, _)| format!(
-            "{:.4}",
-            least / took
-        )),
+        bound.map_or_else(String::new, |b| format!("{:.4}", b.0)),
+        bound.map_or_else(String::new, |b| format!("{:.4}", b.1)),
+        between.map_or_else(String::new, |b| format!("{:.4}", b.least / b.took)),
+        between.map_or_else(String::new, |b| format!("{:.4}", b.least_online / b.took)),
     )
 }
 
 /// The header of [`csv_row`].
-pub const CSV_HEADER: &str = "scenario,slots,evaluations,wall_s,evaluations_per_s,utilisation,steady_utilisation,master_cpu_us_per_eval,slots_cpu_s,first_done_s,bound_utilisation,between_refits_bound_over_measured";
+pub const CSV_HEADER: &str = "scenario,slots,evaluations,wall_s,evaluations_per_s,utilisation,steady_utilisation,master_cpu_us_per_eval,slots_cpu_s,first_done_s,bound_utilisation,online_bound_utilisation,between_refits_bound_over_measured,between_refits_online_bound_over_measured";

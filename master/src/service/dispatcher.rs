@@ -26,7 +26,7 @@
 //! [`verification`]: super::verification
 
 use std::cmp::Reverse;
-use std::collections::{BTreeMap, BTreeSet, BinaryHeap, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap, HashMap, HashSet};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, Weak};
 
@@ -35,6 +35,7 @@ use poms_proto::v1;
 use tokio::sync::mpsc::UnboundedSender;
 use tokio::sync::oneshot;
 
+use super::chunk_queue::ChunkQueue;
 use super::refit_desk::RefitDesk;
 use super::reply::Reply;
 use super::verification::{
@@ -55,6 +56,16 @@ pub const MAX_CHUNK_REJECTIONS: u32 = 5;
 /// for more threads), so a worker claiming billions would cut batches into one-policy
 /// chunks; 1024 is beyond any machine a worker runs on today.
 pub const MAX_WORKER_THREADS: u32 = 1024;
+
+/// A chunk given to a worker whose every thread already holds one waits there for a
+/// thread, behind chunks whose lengths nobody knows: at the end of a batch that worker may
+/// still be on a long rollout while others sit idle. Such waiting places (the workers'
+/// prefetch) are filled only while at least this many queued policies wait for each
+/// connected thread, when there is enough work to keep every thread busy and a chunk held
+/// ahead saves its worker a round trip; below it, the chunk stays queued for the first
+/// thread to come free. Measured with one experiment on 16 and 64 simulated one-thread
+/// workers (docs/benchmarks.md, "Scale").
+pub const PREFETCH_BACKLOG_PER_THREAD: usize = 2;
 
 /// One answered chunk, delivered to the evaluator that asked for it.
 #[derive(Debug)]
@@ -134,12 +145,18 @@ struct Worker {
 struct State {
     next_batch_id: u64,
     next_worker_id: WorkerId,
-    queue: VecDeque<u64>,
+    queue: ChunkQueue,
     chunks: HashMap<u64, Chunk>,
     workers: BTreeMap<WorkerId, Worker>,
+    /// The connected workers' threads, each counted as [`thread_count`] counts it.
+    connected_threads: usize,
     /// The workers with credit left: all that `pump` looks at. With hundreds of workers
     /// busy, a few at a time have credit, and every result and grant pumps.
     with_credit: BTreeSet<WorkerId>,
+    /// Of those, the ones with a thread that holds no chunk: all that `pump` looks at
+    /// while the backlog is too shallow to send chunks ahead ([`PREFETCH_BACKLOG_PER_THREAD`]),
+    /// which is when most workers keep a credit they are not sent anything for.
+    with_free_thread: BTreeSet<WorkerId>,
     counters: Counters,
     selector: Selector,
     /// Where the master's own evaluations for verification go; `None` without verification.
@@ -442,7 +459,7 @@ impl Dispatcher {
                     },
                 },
             );
-            state.queue.push_back(batch_id);
+            state.queue.push_back(batch_id, count as u32);
             ids.push(batch_id);
         }
         pump(&mut state);
@@ -451,13 +468,7 @@ impl Dispatcher {
 
     /// Policies waiting in the queue for a worker (every experiment's).
     pub fn queued_policies(&self) -> usize {
-        let state = self.lock();
-        state
-            .queue
-            .iter()
-            .filter_map(|id| state.chunks.get(id))
-            .map(|chunk| chunk.message.count as usize)
-            .sum()
+        self.lock().queue.policies()
     }
 
     /// Forgets chunks nobody waits for any more (a cancelled experiment).
@@ -483,9 +494,10 @@ impl Dispatcher {
             {
                 worker.holding.remove(id);
                 worker.released.insert(*id);
+                file_worker(&mut state, holder);
             }
         }
-        state.queue.retain(|id| !gone.contains(id));
+        state.queue.retain(|id| !gone.contains(&id));
     }
 
     /// Registers a worker stream; batches for it go to `outbox`.
@@ -498,19 +510,18 @@ impl Dispatcher {
         let mut state = self.lock();
         let id = state.next_worker_id;
         state.next_worker_id += 1;
-        state.workers.insert(
-            id,
-            Worker {
-                name: name.to_owned(),
-                threads,
-                credits: 0,
-                holding: HashSet::new(),
-                released: HashSet::new(),
-                outbox,
-                disconnect: None,
-                answered: 0,
-            },
-        );
+        let worker = Worker {
+            name: name.to_owned(),
+            threads,
+            credits: 0,
+            holding: HashSet::new(),
+            released: HashSet::new(),
+            outbox,
+            disconnect: None,
+            answered: 0,
+        };
+        state.connected_threads += thread_count(&worker);
+        state.workers.insert(id, worker);
         id
     }
 
@@ -531,13 +542,15 @@ impl Dispatcher {
         let Some(gone) = state.workers.remove(&worker) else {
             return 0;
         };
-        state.with_credit.remove(&worker);
+        state.connected_threads -= thread_count(&gone);
+        file_worker(&mut state, worker);
         let mut held: Vec<u64> = gone.holding.into_iter().collect();
         held.sort_unstable_by(|a, b| b.cmp(a));
         for id in &held {
             if let Some(chunk) = state.chunks.get_mut(id) {
                 chunk.holder = None;
-                state.queue.push_front(*id);
+                let count = chunk.message.count;
+                state.queue.push_front(*id, count);
             }
         }
         state.counters.requeued += held.len() as u64;
@@ -629,6 +642,7 @@ fn complete_locked(
     if let Some(w) = state.workers.get_mut(&worker) {
         w.holding.remove(&result.batch_id);
     }
+    file_worker(state, worker);
     match parsed {
         Ok(evaluations) => {
             state.counters.accepted += 1;
@@ -732,6 +746,7 @@ fn accept(state: &mut State, batch_id: u64, worker: WorkerId, evaluations: Vec<E
                 *copy = Some(copy_id);
                 let mut message = chunk.message.clone();
                 message.batch_id = copy_id;
+                let count = message.count;
                 let env = chunk.env.clone();
                 state.chunks.insert(
                     copy_id,
@@ -747,7 +762,7 @@ fn accept(state: &mut State, batch_id: u64, worker: WorkerId, evaluations: Vec<E
                     },
                 );
                 // Its iteration waits on it: ahead of everything else.
-                state.queue.push_front(copy_id);
+                state.queue.push_front(copy_id, count);
                 return;
             }
             let (offset, mark) = (*offset, *mark);
@@ -816,7 +831,7 @@ fn reject(state: &mut State, batch_id: u64, worker: WorkerId, problem: &str) {
             }
             state.counters.failed += 1;
         }
-        ChunkKind::Primary { .. } => state.queue.push_front(batch_id),
+        ChunkKind::Primary { .. } => state.queue.push_front(batch_id, chunk.message.count),
     }
 }
 
@@ -869,6 +884,8 @@ fn condemn(state: &mut State, worker: WorkerId, name: &str, reason: &str) {
     state.counters.condemned += 1;
     state.banned.insert(name.to_owned(), reason.to_owned());
     if let Some(mut gone) = state.workers.remove(&worker) {
+        state.connected_threads -= thread_count(&gone);
+        file_worker(state, worker);
         if let Some(fire) = gone.disconnect.take() {
             let _ = fire.send(reason.to_owned());
         }
@@ -877,7 +894,7 @@ fn condemn(state: &mut State, worker: WorkerId, name: &str, reason: &str) {
         for id in held {
             if let Some(chunk) = state.chunks.get_mut(&id) {
                 chunk.holder = None;
-                state.queue.push_front(id);
+                state.queue.push_front(id, chunk.message.count);
                 state.counters.requeued += 1;
             }
         }
@@ -940,15 +957,35 @@ fn add_credit(state: &mut State, worker: WorkerId, batches: u32) -> Grant {
         .saturating_sub(u32::try_from(w.holding.len()).unwrap_or(u32::MAX));
     let asked = w.credits.saturating_add(batches);
     w.credits = asked.min(room);
-    if w.credits > 0 {
-        state.with_credit.insert(worker);
-    } else {
-        state.with_credit.remove(&worker);
-    }
-    Grant {
+    let grant = Grant {
         credits: w.credits,
         capped: asked > room,
+    };
+    file_worker(state, worker);
+    grant
+}
+
+/// Files `worker` under `with_credit` and `with_free_thread` as its credit and the chunks
+/// it holds now say (out of both once it is gone).
+fn file_worker(state: &mut State, worker: WorkerId) {
+    let (credit, free_thread) = state.workers.get(&worker).map_or((false, false), |w| {
+        (w.credits > 0, w.holding.len() < thread_count(w))
+    });
+    file(&mut state.with_credit, worker, credit);
+    file(&mut state.with_free_thread, worker, credit && free_thread);
+}
+
+fn file(set: &mut BTreeSet<WorkerId>, worker: WorkerId, member: bool) {
+    if member {
+        set.insert(worker);
+    } else {
+        set.remove(&worker);
     }
+}
+
+/// Whether enough policies wait to send chunks ahead to workers whose threads are busy.
+fn backlog_is_deep(state: &State) -> bool {
+    state.queue.policies() >= PREFETCH_BACKLOG_PER_THREAD * state.connected_threads
 }
 
 /// Hands queued chunks to workers with credit, the one with most spare credit first (ties
@@ -966,8 +1003,14 @@ fn pump(state: &mut State) {
     if state.queue.is_empty() {
         return;
     }
-    let mut ready: BinaryHeap<(u32, Reverse<WorkerId>)> = state
-        .with_credit
+    // The queue only shrinks during a pump, so a shallow backlog stays shallow: then only
+    // workers with a free thread can be sent anything.
+    let candidates = if backlog_is_deep(state) {
+        &state.with_credit
+    } else {
+        &state.with_free_thread
+    };
+    let mut ready: BinaryHeap<(u32, Reverse<WorkerId>)> = candidates
         .iter()
         .filter_map(|id| state.workers.get(id).map(|w| (w.credits, Reverse(*id))))
         .collect();
@@ -975,11 +1018,19 @@ fn pump(state: &mut State) {
         let Some((_, Reverse(worker_id))) = ready.pop() else {
             return;
         };
+        let all_threads_busy = state
+            .workers
+            .get(&worker_id)
+            .is_some_and(|w| w.holding.len() >= thread_count(w));
+        if all_threads_busy && !backlog_is_deep(state) {
+            // Kept for a thread that comes free; this worker keeps its credit.
+            continue;
+        }
         let Some(position) =
             state
                 .queue
                 .iter()
-                .position(|batch_id| match state.chunks.get(batch_id) {
+                .position(|batch_id| match state.chunks.get(&batch_id) {
                     // Abandoned: taken off the queue below like any other.
                     None => true,
                     Some(Chunk {
@@ -996,7 +1047,7 @@ fn pump(state: &mut State) {
             // change that during this pump: the next worker is asked.
             continue;
         };
-        let Some(batch_id) = state.queue.remove(position) else {
+        let Some((batch_id, count)) = state.queue.remove(position) else {
             return;
         };
         let Some(chunk) = state.chunks.get_mut(&batch_id) else {
@@ -1009,7 +1060,7 @@ fn pump(state: &mut State) {
         };
         let Some(worker) = state.workers.get_mut(&worker_id) else {
             // Unreachable (the heap holds connected workers only), but keep the chunk.
-            state.queue.insert(position, batch_id);
+            state.queue.insert(position, batch_id, count);
             continue;
         };
         let message = v1::MasterMessage {
@@ -1018,20 +1069,25 @@ fn pump(state: &mut State) {
         if worker.outbox.send(message).is_err() {
             // The stream is going away; its handler will remove the worker. Keep the chunk.
             worker.credits = 0;
-            state.with_credit.remove(&worker_id);
-            state.queue.insert(position, batch_id);
+            file_worker(state, worker_id);
+            state.queue.insert(position, batch_id, count);
             continue;
         }
         worker.credits -= 1;
         worker.holding.insert(batch_id);
         chunk.holder = Some(worker_id);
         state.counters.sent += 1;
-        if worker.credits > 0 {
-            ready.push((worker.credits, Reverse(worker_id)));
-        } else {
-            state.with_credit.remove(&worker_id);
+        let credits = worker.credits;
+        file_worker(state, worker_id);
+        if credits > 0 {
+            ready.push((credits, Reverse(worker_id)));
         }
     }
+}
+
+/// The threads `worker` counts for: at least 1, at most [`MAX_WORKER_THREADS`].
+fn thread_count(worker: &Worker) -> usize {
+    worker.threads.clamp(1, MAX_WORKER_THREADS) as usize
 }
 
 /// A second opinion that no connected worker may give is the master's to give.
@@ -1046,10 +1102,9 @@ fn hand_orphans_to_master(state: &mut State) {
             }) => state.workers.keys().all(|w| w == exclude),
             _ => false,
         })
-        .copied()
         .collect();
     for copy in orphans {
-        state.queue.retain(|id| *id != copy);
+        state.queue.retain(|id| id != copy);
         if let Some(Chunk {
             kind: ChunkKind::SecondOpinion { of, .. },
             ..
@@ -1201,11 +1256,53 @@ mod tests {
     }
 
     #[test]
-    fn gathered_replies_come_together_once_the_last_chunk_is_answered() {
+    fn a_busy_worker_is_sent_more_only_while_the_backlog_is_deep() {
+        assert_eq!(
+            PREFETCH_BACKLOG_PER_THREAD, 2,
+            "the case below is built for 2"
+        );
         let env = EnvKind::Striker2d.spec();
         let dispatcher = Dispatcher::new();
         let (tx, mut rx) = unbounded_channel();
         let worker = dispatcher.add_worker("w", 1, tx);
+        dispatcher.grant(worker, 2);
+        let policies = vec![vec![0.0; env.param_count()]; 3];
+        dispatcher.submit("e", &env, 0, &policies, 1, 0);
+        // The free thread takes chunk 0; 2 policies wait for 1 thread, as deep as the
+        // rule asks, so chunk 1 goes ahead to wait at the worker.
+        let first = next_batch(&mut rx).expect("chunk 0");
+        let second = next_batch(&mut rx).expect("chunk 1, held ahead");
+        assert!(next_batch(&mut rx).is_none(), "no credit left");
+        assert_eq!(dispatcher.queued_policies(), 1);
+        // Chunk 0 answered with credit back: the thread is on chunk 1 and 1 policy waits,
+        // too few to hold one ahead of it.
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&first)),
+            ResultOutcome::Accepted
+        );
+        dispatcher.grant(worker, 1);
+        assert!(
+            next_batch(&mut rx).is_none(),
+            "chunk 2 waits for a free thread"
+        );
+        assert_eq!(dispatcher.queued_policies(), 1);
+        // The thread is free once chunk 1 is answered: chunk 2 goes.
+        assert_eq!(
+            dispatcher.complete(worker, &ok_result(&second)),
+            ResultOutcome::Accepted
+        );
+        let third = next_batch(&mut rx).expect("chunk 2");
+        assert_eq!(third.batch_id, second.batch_id + 1);
+        assert_eq!(dispatcher.queued_policies(), 0);
+    }
+
+    #[test]
+    fn gathered_replies_come_together_once_the_last_chunk_is_answered() {
+        let env = EnvKind::Striker2d.spec();
+        let dispatcher = Dispatcher::new();
+        let (tx, mut rx) = unbounded_channel();
+        // A thread per chunk, so every chunk is sent at once (no prefetch held back).
+        let worker = dispatcher.add_worker("w", 3, tx);
         dispatcher.grant(worker, 3);
         let policies = vec![vec![0.0; env.param_count()]; 6];
         let (ids, replies) = dispatcher.submit_gathered("e", &env, 0, &policies, &[3, 2, 1], 0);

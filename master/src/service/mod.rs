@@ -16,6 +16,7 @@
 
 pub mod auth;
 pub mod checkpoint_history;
+mod chunk_queue;
 pub mod dispatcher;
 pub mod experiments_api;
 pub mod refit_desk;
