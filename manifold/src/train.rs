@@ -305,6 +305,14 @@ pub struct EpochProgress {
 
 impl std::fmt::Display for EpochProgress {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Before the first epoch's report (a refit sent to a worker) there is no loss yet.
+        if self.epoch == 0 || !self.test_loss.is_finite() {
+            return write!(
+                f,
+                "refitting the autoencoder: epoch {}/{}, no loss yet",
+                self.epoch, self.max_epochs
+            );
+        }
         let which = if self.held_out {
             "held-out"
         } else {
@@ -465,6 +473,29 @@ pub(crate) mod tests {
     use crate::planted::planted_manifold;
     use crate::rng::{Stream, stream};
     use rand_distr::{Distribution, StandardNormal};
+
+    #[test]
+    fn progress_says_when_there_is_no_loss_yet() {
+        let waiting = EpochProgress {
+            epoch: 0,
+            max_epochs: 20_000,
+            test_loss: f64::NAN,
+            held_out: true,
+        };
+        assert_eq!(
+            waiting.to_string(),
+            "refitting the autoencoder: epoch 0/20000, no loss yet"
+        );
+        let running = EpochProgress {
+            epoch: 12,
+            test_loss: 3.25,
+            ..waiting
+        };
+        assert_eq!(
+            running.to_string(),
+            "refitting the autoencoder: epoch 12/20000, held-out ‖θ−θ̂‖² 3.25"
+        );
+    }
 
     #[test]
     fn analytic_jacobian_matches_burn_autodiff() {
