@@ -13,7 +13,7 @@
 //!
 //! `max(sum / S, longest)` needs a clairvoyant dispatcher: one that knows each rollout's
 //! duration before it runs. No dispatcher does, so beside it is the **online** bound: the
-//! makespan of the best list schedule that does not know durations, each slot taking the
+//! makespan of an ideal list schedule that does not know durations, each slot taking the
 //! next child (in candidate order) the instant it is free, with no message costs. The gap
 //! between the two is the schedule's (the variance of rollout lengths); the gap between the
 //! online bound and the measured time is the service's.

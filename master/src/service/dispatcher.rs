@@ -6,8 +6,9 @@
 //! else (a late result after a re-queue, a duplicate, an id the worker never held) is
 //! dropped. A malformed result, or a worker that goes away, puts the chunk back at the
 //! front of the queue. All state sits behind one mutex and every change ends with `pump`,
-//! which hands queued chunks to workers with spare credit, so there is no dispatcher task
-//! to keep alive.
+//! which hands queued chunks to workers with spare credit (to one whose threads are all
+//! busy only while the backlog is deep, [`PREFETCH_BACKLOG_PER_THREAD`]), so there is no
+//! dispatcher task to keep alive.
 //!
 //! Workers are not trusted: one holds at most [`poms_proto::MAX_WORKER_CREDIT`] batches
 //! whatever credit it asks for; a thread count counts for at most [`MAX_WORKER_THREADS`];
@@ -989,8 +990,10 @@ fn backlog_is_deep(state: &State) -> bool {
 }
 
 /// Hands queued chunks to workers with credit, the one with most spare credit first (ties
-/// to the oldest worker). A chunk that a worker's results were rejected for goes to
-/// another worker first: to that one only once every connected worker has had it rejected.
+/// to the oldest worker), and to a worker whose threads all hold a chunk only while the
+/// backlog is deep ([`PREFETCH_BACKLOG_PER_THREAD`]). A chunk that a worker's results were
+/// rejected for goes to another worker first: to that one only once every connected worker
+/// has had it rejected.
 ///
 /// It runs on every submission, result and credit, under the lock, so it costs
 /// O(log workers) per chunk sent rather than a sort of every worker: with hundreds of
