@@ -499,6 +499,8 @@ impl Dispatcher {
             }
         }
         state.queue.retain(|id| !gone.contains(&id));
+        // A thread freed here may be what a held-back chunk waits for.
+        pump(&mut state);
     }
 
     /// Registers a worker stream; batches for it go to `outbox`.
