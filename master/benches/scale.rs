@@ -342,7 +342,7 @@ fn single(
         spec.evals,
         schedule.serial,
         schedule.refits,
-        1e3 * (schedule.serial - schedule.refits) / schedule.batches.len().max(1) as f64,
+        1e3 * (schedule.serial - schedule.refits) / schedule.rollouts.len().max(1) as f64,
         schedule.cpu,
         schedule.work()
     );

@@ -66,8 +66,6 @@ pub struct Schedule {
     pub refits: f64,
     /// CPU seconds of this process during the embedded run.
     pub cpu: f64,
-    /// Per batch: (sum of rollout times, longest), seconds.
-    pub batches: Vec<(f64, f64)>,
     /// Per batch: each child's rollout time in candidate order, seconds.
     pub rollouts: Vec<Vec<f64>>,
     /// Per iteration, from the embedded run's log: seconds since the previous one, and
@@ -80,16 +78,16 @@ pub struct Schedule {
 impl Schedule {
     /// Total rollout time, slot-seconds.
     pub fn work(&self) -> f64 {
-        self.batches.iter().map(|b| b.0).sum()
+        self.rollouts.iter().flatten().sum()
     }
 
     /// The shortest wall time `slots` slots could take.
     pub fn bound_seconds(&self, slots: usize) -> f64 {
         self.serial
             + self
-                .batches
+                .rollouts
                 .iter()
-                .map(|&(sum, longest)| (sum / slots as f64).max(longest))
+                .map(|times| clairvoyant_makespan(times, slots))
                 .sum::<f64>()
     }
 
@@ -159,16 +157,6 @@ pub fn embedded(
         serial: (wall - answering).as_secs_f64(),
         refits,
         cpu,
-        batches: evaluator
-            .batches
-            .iter()
-            .map(|(_, _, times)| {
-                (
-                    times.iter().sum(),
-                    times.iter().copied().fold(0.0, f64::max),
-                )
-            })
-            .collect(),
         rollouts: evaluator
             .batches
             .iter()
@@ -196,6 +184,13 @@ pub fn iteration_times(
     Ok(times)
 }
 
+/// The least makespan of `times` on `slots` slots for a dispatcher that knew every
+/// duration: no less than an even share of the work, nor than the longest rollout.
+pub fn clairvoyant_makespan(times: &[f64], slots: usize) -> f64 {
+    let longest = times.iter().copied().fold(0.0, f64::max);
+    (times.iter().sum::<f64>() / slots.max(1) as f64).max(longest)
+}
+
 /// The makespan of `times` on `slots` slots when each slot, the moment it is free, takes
 /// the next rollout in order (greedy list scheduling, no message costs).
 pub fn online_makespan(times: &[f64], slots: usize) -> f64 {
@@ -221,18 +216,17 @@ pub fn online_makespan(times: &[f64], slots: usize) -> f64 {
 /// their rollout time (slot-seconds).
 pub fn between_refits(schedule: &Schedule, measured: &[(f64, bool)], slots: usize) -> Between {
     let mut between = Between::default();
-    for (((&(embedded, refit), &(sum, longest)), times), &(distributed, _)) in schedule
+    for ((&(embedded, refit), times), &(distributed, _)) in schedule
         .iterations
         .iter()
-        .zip(&schedule.batches)
         .zip(&schedule.rollouts)
         .zip(measured)
     {
         if !refit {
             between.took += distributed;
-            between.least += embedded + (sum / slots as f64).max(longest);
+            between.least += embedded + clairvoyant_makespan(times, slots);
             between.least_online += embedded + online_makespan(times, slots);
-            between.work += sum;
+            between.work += times.iter().sum::<f64>();
         }
     }
     between
@@ -243,7 +237,7 @@ pub fn between_refits(schedule: &Schedule, measured: &[(f64, bool)], slots: usiz
 pub struct Between {
     /// Measured.
     pub took: f64,
-    /// The clairvoyant bound (`max(sum / S, longest)` per iteration).
+    /// The clairvoyant bound ([`clairvoyant_makespan`] per iteration).
     pub least: f64,
     /// The online bound ([`online_makespan`] per iteration).
     pub least_online: f64,

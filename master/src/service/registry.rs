@@ -621,8 +621,6 @@ fn roll_back(
 /// Notes kept in an experiment's progress (the latest).
 const MAX_NOTES: usize = 16;
 
-/// Publishes every refit epoch to the experiment's watchers, and abandons the refit once
-/// the experiment is cancelled (a refit at the paper's schedule can take minutes).
 /// Publishes `experiment`'s refit epochs to its watchers and, under
 /// `--refits-on-workers`, offers its refits to the workers.
 fn hook_refits(experiment: &mut Experiment, entry: &Arc<Entry>, dispatcher: &Arc<Dispatcher>) {
@@ -632,6 +630,8 @@ fn hook_refits(experiment: &mut Experiment, entry: &Arc<Entry>, dispatcher: &Arc
     }
 }
 
+/// Publishes every refit epoch to the experiment's watchers, and abandons the refit once
+/// the experiment is cancelled (a refit at the paper's schedule can take minutes).
 fn refit_publisher(entry: &Arc<Entry>) -> RefitWatcher {
     let entry = Arc::clone(entry);
     RefitWatcher::new(move |epoch| {
