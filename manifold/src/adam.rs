@@ -48,6 +48,35 @@ impl Adam {
         }
     }
 
+    /// The steps taken so far and the moments (first, second) of every parameter tensor:
+    /// what a refit snapshot keeps so that training continues with the same bits.
+    pub fn state(&self) -> (u64, &[(Vec<f32>, Vec<f32>)]) {
+        (u64::try_from(self.time).unwrap_or(0), &self.moments)
+    }
+
+    /// An optimiser restored from [`Adam::state`] (the same hyperparameters as the one
+    /// that was saved); `None` if `steps` is beyond what a step counter holds, or steps
+    /// were taken without moments.
+    pub fn restored(
+        beta_1: f32,
+        beta_2: f32,
+        epsilon: f32,
+        steps: u64,
+        moments: Vec<(Vec<f32>, Vec<f32>)>,
+    ) -> Option<Self> {
+        let time = i32::try_from(steps).ok()?;
+        if (time == 0) != moments.is_empty() {
+            return None;
+        }
+        Some(Self {
+            beta_1,
+            beta_2,
+            epsilon,
+            time,
+            moments,
+        })
+    }
+
     /// Starts the next step for tensors of the sizes of `grads`: the scalars every tensor's
     /// update in this step uses.
     fn begin_step(&mut self, learning_rate: f64, grads: &[impl AsRef<[f32]>]) -> StepScalars {

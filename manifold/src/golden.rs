@@ -9,14 +9,8 @@ use std::sync::OnceLock;
 use crate::autoencoder::Autoencoder;
 use crate::planted::planted_manifold;
 use crate::rng::{Stream, stream};
+use crate::snapshot::{FNV_OFFSET, fnv1a};
 use crate::train::{TrainConfig, train};
-
-/// FNV-1a over bytes: stable across Rust releases, unlike `DefaultHasher`.
-fn fnv1a(hash: u64, bytes: &[u8]) -> u64 {
-    bytes.iter().fold(hash, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
 
 fn compute() -> u64 {
     let rows = planted_manifold(96, 11);
@@ -29,7 +23,7 @@ fn compute() -> u64 {
     };
     let mut rng = stream(12, Stream::Manifold);
     let (trained, report) = train(&ae, &rows, &config, &mut rng);
-    let mut hash = 0xcbf2_9ce4_8422_2325;
+    let mut hash = FNV_OFFSET;
     for w in trained.flat_weights() {
         hash = fnv1a(hash, &w.to_bits().to_le_bytes());
     }

@@ -9,6 +9,7 @@
 //! - [`adam`]: burn's Adam fused into one pass per tensor, for [`train`];
 //! - [`backprop`]: a minibatch's loss and gradients as burn's autodiff computes them, for
 //!   [`train`], on one thread or split over two ([`helper`]) with the same bits;
+//! - [`snapshot`]: a refit stopped at an epoch boundary, so an interrupted run continues it;
 //! - [`cores`]: the cores all of a process's refits share, so they never oversubscribe it;
 //! - [`pca`]: the linear alternative with the same interface;
 //! - [`linalg`]: Cholesky with a documented jitter and friends;
@@ -35,6 +36,7 @@ pub mod linalg;
 pub mod pca;
 pub mod planted;
 pub mod rng;
+pub mod snapshot;
 pub mod train;
 pub mod wire;
 

@@ -27,6 +27,7 @@ use super::backprop::{loss_and_gradients_on_two, mean_loss_on_two};
 use super::cores::refit_cores;
 use super::helper::Helper;
 use crate::rng::ChaCha8Rng;
+use crate::snapshot::{RefitKeeper, RefitSnapshot};
 
 /// Training schedule of one refit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -368,52 +369,207 @@ pub fn train_watched(
     rng: &mut ChaCha8Rng,
     on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
 ) -> (Autoencoder, TrainReport) {
-    let (test_rows, mut train_rows) = split_rows(data.len(), config, rng);
-    let held_out = !test_rows.is_empty();
-    let test = Arc::new(rows_array(data, &test_rows));
+    train_resumable(ae, data, config, rng, on_epoch, None)
+}
 
-    let mut layers = Arc::new(layers_of(ae));
-    let mut optimiser = Adam::new(0.9, 0.999, 1e-8);
-    let mut curve = Vec::new();
-    let mut train_curve = Vec::new();
-    let mut epochs = 0;
+/// Snapshots of one refit: where they go and where it continues from.
+#[derive(Debug)]
+pub struct Resume<'a> {
+    /// [`crate::snapshot::refit_inputs`] of this refit.
+    pub inputs: u64,
+    /// Where this refit stopped before, if it did, already checked against this refit
+    /// ([`crate::wire::snapshot_from_wire`]).
+    pub from: Option<RefitSnapshot>,
+    /// Who keeps the snapshots.
+    pub keeper: &'a dyn RefitKeeper,
+}
+
+/// Adam's β₁, β₂ and ε (the authors' values).
+const ADAM: (f32, f32, f32) = (0.9, 0.999, 1e-8);
+
+/// Everything a refit changes from epoch to epoch.
+struct Progress {
+    layers: Arc<[Dense; 4]>,
+    optimiser: Adam,
+    train_rows: Vec<usize>,
+    test_rows: Vec<usize>,
+    curve: Vec<f64>,
+    train_curve: Vec<f64>,
+    epochs: u64,
+    finished: bool,
+}
+
+impl Progress {
+    fn start(
+        ae: &Autoencoder,
+        data: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let (test_rows, train_rows) = split_rows(data.len(), config, rng);
+        Self {
+            layers: Arc::new(layers_of(ae)),
+            optimiser: Adam::new(ADAM.0, ADAM.1, ADAM.2),
+            train_rows,
+            test_rows,
+            curve: Vec::new(),
+            train_curve: Vec::new(),
+            epochs: 0,
+            finished: false,
+        }
+    }
+
+    /// The progress `snapshot` kept, with the stream where it was.
+    fn restore(snapshot: RefitSnapshot, rng: &mut ChaCha8Rng) -> Self {
+        *rng = snapshot.rng;
+        let optimiser = Adam::restored(
+            ADAM.0,
+            ADAM.1,
+            ADAM.2,
+            snapshot.adam_steps,
+            snapshot.adam_moments,
+        )
+        .unwrap_or_else(|| Adam::new(ADAM.0, ADAM.1, ADAM.2));
+        Self {
+            layers: Arc::new(snapshot.layers),
+            optimiser,
+            train_rows: snapshot.train_rows,
+            test_rows: snapshot.test_rows,
+            curve: snapshot.test_curve,
+            train_curve: snapshot.train_curve,
+            epochs: snapshot.epochs,
+            finished: snapshot.finished,
+        }
+    }
+
+    fn snapshot(&self, inputs: u64, rng: &ChaCha8Rng) -> RefitSnapshot {
+        let (adam_steps, moments) = self.optimiser.state();
+        let (adam_moments, train_rows, test_rows) = if self.finished {
+            (Vec::new(), Vec::new(), Vec::new())
+        } else {
+            (
+                moments.to_vec(),
+                self.train_rows.clone(),
+                self.test_rows.clone(),
+            )
+        };
+        RefitSnapshot {
+            inputs,
+            epochs: self.epochs,
+            finished: self.finished,
+            layers: (*self.layers).clone(),
+            adam_steps,
+            adam_moments,
+            rng: rng.clone(),
+            train_rows,
+            test_rows,
+            test_curve: self.curve.clone(),
+            train_curve: self.train_curve.clone(),
+        }
+    }
+}
+
+/// [`train_watched`], keeping snapshots with `resume.keeper` (every
+/// [`RefitKeeper::interval`] and once at the end, not when `on_epoch` abandons the refit)
+/// and continuing from `resume.from`: a refit resumed from any of its snapshots ends with
+/// the bits of the uninterrupted one (model, report and stream).
+pub fn train_resumable(
+    ae: &Autoencoder,
+    data: &[Vec<f32>],
+    config: &TrainConfig,
+    rng: &mut ChaCha8Rng,
+    on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
+    resume: Option<Resume<'_>>,
+) -> (Autoencoder, TrainReport) {
+    let (mut progress, keeper) = match resume {
+        Some(Resume {
+            inputs,
+            from,
+            keeper,
+        }) => {
+            let progress = match from {
+                Some(snapshot) => Progress::restore(snapshot, rng),
+                None => Progress::start(ae, data, config, rng),
+            };
+            (progress, Some((keeper, inputs)))
+        }
+        None => (Progress::start(ae, data, config, rng), None),
+    };
+    let held_out = !progress.test_rows.is_empty() || !progress.curve.is_empty();
+    let test = Arc::new(rows_array(data, &progress.test_rows));
+    let mut abandoned = false;
+    let mut last_kept = std::time::Instant::now();
     let cores = refit_cores();
     let _own_core = cores.take();
     std::thread::scope(|scope| {
         let helper = Helper::start_on(scope, cores.take_spare());
-        while epochs < config.max_epochs {
-            shuffle(&mut train_rows, rng);
+        while !progress.finished && progress.epochs < config.max_epochs {
+            shuffle(&mut progress.train_rows, rng);
             let mut epoch_loss = 0.0;
-            for batch in train_rows.chunks(config.batch_size.max(1)) {
+            for batch in progress.train_rows.chunks(config.batch_size.max(1)) {
                 let x = Arc::new(rows_array(data, batch));
-                let (loss, gradients) = loss_and_gradients_on_two(&helper, &layers, x);
+                let (loss, gradients) = loss_and_gradients_on_two(&helper, &progress.layers, x);
                 epoch_loss += f64::from(loss) * batch.len() as f64;
                 // The helper has dropped its handle on the weights: updated in place.
-                let mut params: Vec<&mut Vec<f32>> = Arc::make_mut(&mut layers)
+                let mut params: Vec<&mut Vec<f32>> = Arc::make_mut(&mut progress.layers)
                     .iter_mut()
                     .flat_map(|Dense { weight, bias, .. }| [weight, bias])
                     .collect();
                 // Tensor 6 (flat_weights order) is the output layer's weight, half of the
                 // parameters; the caller updates the other half.
-                optimiser.step_on_two(&helper, config.learning_rate, &mut params, gradients, 6);
+                progress.optimiser.step_on_two(
+                    &helper,
+                    config.learning_rate,
+                    &mut params,
+                    gradients,
+                    6,
+                );
             }
-            let epoch_mean = epoch_loss / train_rows.len().max(1) as f64;
-            train_curve.push(epoch_mean);
-            epochs += 1;
+            let epoch_mean = epoch_loss / progress.train_rows.len().max(1) as f64;
+            progress.train_curve.push(epoch_mean);
+            progress.epochs += 1;
             if held_out {
-                curve.push(f64::from(mean_loss_on_two(&helper, &layers, &test)));
+                progress.curve.push(f64::from(mean_loss_on_two(
+                    &helper,
+                    &progress.layers,
+                    &test,
+                )));
             }
             let heard = on_epoch(EpochProgress {
-                epoch: epochs,
+                epoch: progress.epochs,
                 max_epochs: config.max_epochs,
-                test_loss: curve.last().copied().unwrap_or(epoch_mean),
+                test_loss: progress.curve.last().copied().unwrap_or(epoch_mean),
                 held_out,
             });
-            if heard.is_break() || (held_out && should_stop(&curve, config)) {
+            if heard.is_break() {
+                abandoned = true;
                 break;
+            }
+            if held_out && should_stop(&progress.curve, config) {
+                break;
+            }
+            if let Some((keeper, inputs)) = keeper
+                && progress.epochs < config.max_epochs
+                && last_kept.elapsed() >= keeper.interval()
+            {
+                keeper.keep(&progress.snapshot(inputs, rng));
+                last_kept = std::time::Instant::now();
             }
         }
     });
+    progress.finished = true;
+    if let Some((keeper, inputs)) = keeper
+        && !abandoned
+    {
+        keeper.keep(&progress.snapshot(inputs, rng));
+    }
+    let Progress {
+        layers,
+        curve,
+        train_curve,
+        epochs,
+        ..
+    } = progress;
     let [enc_hidden, enc_latent, dec_hidden, dec_out] =
         Arc::try_unwrap(layers).unwrap_or_else(|shared| (*shared).clone());
     let trained = Autoencoder::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out);

@@ -9,6 +9,7 @@ use rand::SeedableRng;
 
 use crate::autoencoder::{Autoencoder, Dense};
 use crate::rng::ChaCha8Rng;
+use crate::snapshot::RefitSnapshot;
 use crate::train::{HeldOut, TrainConfig, TrainReport};
 
 /// Most rows × parameters in one refit job (the training set a master may hold: 10⁹ f32 is
@@ -361,6 +362,207 @@ pub fn refit_outcome(
     };
     let rng = rng_from_wire(done.rng.as_ref(), "refit")?;
     Ok((trained, report, rng))
+}
+
+/// The [`v1::RefitSnapshot::format_version`] this build writes and reads.
+pub const SNAPSHOT_VERSION: u32 = 1;
+
+/// A refit snapshot's wire form (`refit.pb`).
+pub fn snapshot_to_wire(snapshot: &RefitSnapshot) -> v1::RefitSnapshot {
+    let rows = |rows: &[usize]| {
+        rows.iter()
+            .map(|r| u32::try_from(*r).unwrap_or(u32::MAX))
+            .collect()
+    };
+    v1::RefitSnapshot {
+        format_version: SNAPSHOT_VERSION,
+        inputs: snapshot.inputs,
+        epochs: snapshot.epochs,
+        finished: snapshot.finished,
+        autoencoder: snapshot.layers.iter().map(dense_to_wire).collect(),
+        adam_steps: snapshot.adam_steps,
+        adam_first_moments: snapshot
+            .adam_moments
+            .iter()
+            .map(|(m, _)| packed(m))
+            .collect(),
+        adam_second_moments: snapshot
+            .adam_moments
+            .iter()
+            .map(|(_, v)| packed(v))
+            .collect(),
+        rng: Some(rng_to_wire(&snapshot.rng)),
+        train_rows: rows(&snapshot.train_rows),
+        test_rows: rows(&snapshot.test_rows),
+        test_curve: snapshot.test_curve.clone(),
+        train_curve: snapshot.train_curve.clone(),
+    }
+}
+
+/// What the refit a snapshot is read for looks like: the snapshot must fit it exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SnapshotShape {
+    /// [`crate::snapshot::refit_inputs`] of the refit.
+    pub inputs: u64,
+    /// Its training set's rows.
+    pub rows: usize,
+    /// Parameters per policy (P), hidden width (H), latent size (M).
+    pub params: usize,
+    /// Hidden width.
+    pub hidden: usize,
+    /// Latent size.
+    pub latent: usize,
+    /// The schedule's most epochs.
+    pub max_epochs: u64,
+}
+
+/// The snapshot in `message`, checked against the refit `shape` describes: a snapshot of
+/// another refit, of another format or with any size that does not fit is refused, with
+/// the field named.
+pub fn snapshot_from_wire(
+    message: &v1::RefitSnapshot,
+    shape: &SnapshotShape,
+) -> Result<RefitSnapshot, WireError> {
+    if message.format_version != SNAPSHOT_VERSION {
+        return Err(invalid(format!(
+            "the snapshot has format version {}; this build reads version {SNAPSHOT_VERSION}",
+            message.format_version
+        )));
+    }
+    if message.inputs != shape.inputs {
+        return Err(invalid(
+            "the snapshot is of another refit (its `inputs` digest differs)",
+        ));
+    }
+    let ae = autoencoder_from_wire(
+        &message.autoencoder,
+        shape.params,
+        shape.hidden,
+        shape.latent,
+    )?;
+    let layers = [ae.enc_hidden, ae.enc_latent, ae.dec_hidden, ae.dec_out];
+    if message.epochs > shape.max_epochs {
+        return Err(invalid(format!(
+            "the snapshot's `epochs` is {}, the schedule runs at most {}",
+            message.epochs, shape.max_epochs
+        )));
+    }
+    let epochs = message.epochs as usize;
+    if message.train_curve.len() != epochs
+        || (!message.test_curve.is_empty() && message.test_curve.len() != epochs)
+    {
+        return Err(invalid(format!(
+            "the snapshot's curves have {} and {} values for {epochs} epochs",
+            message.train_curve.len(),
+            message.test_curve.len()
+        )));
+    }
+    let rng = rng_from_wire(message.rng.as_ref(), "snapshot")?;
+    let (adam_moments, train_rows, test_rows) = if message.finished {
+        (Vec::new(), Vec::new(), Vec::new())
+    } else {
+        let moments = snapshot_moments(message, &layers)?;
+        let (train_rows, test_rows) = snapshot_rows(message, shape.rows)?;
+        if epochs > 0 && message.test_curve.is_empty() != test_rows.is_empty() {
+            return Err(invalid(
+                "the snapshot's `test_rows` and `test_curve` disagree on whether rows are held out",
+            ));
+        }
+        (moments, train_rows, test_rows)
+    };
+    Ok(RefitSnapshot {
+        inputs: message.inputs,
+        epochs: message.epochs,
+        finished: message.finished,
+        layers,
+        adam_steps: message.adam_steps,
+        adam_moments,
+        rng,
+        train_rows,
+        test_rows,
+        test_curve: message.test_curve.clone(),
+        train_curve: message.train_curve.clone(),
+    })
+}
+
+/// Adam's moments of an unfinished snapshot: none before the first step, else one pair per
+/// parameter tensor of `layers`' sizes.
+fn snapshot_moments(
+    message: &v1::RefitSnapshot,
+    layers: &[Dense; 4],
+) -> Result<Vec<(Vec<f32>, Vec<f32>)>, WireError> {
+    let (first, second) = (&message.adam_first_moments, &message.adam_second_moments);
+    if message.adam_steps == 0 {
+        if first.is_empty() && second.is_empty() {
+            return Ok(Vec::new());
+        }
+        return Err(invalid("the snapshot has Adam moments but no `adam_steps`"));
+    }
+    if message.adam_steps > i32::MAX as u64 {
+        return Err(invalid(format!(
+            "the snapshot's `adam_steps` is {}, more than {}",
+            message.adam_steps,
+            i32::MAX
+        )));
+    }
+    let sizes: Vec<usize> = layers
+        .iter()
+        .flat_map(|layer| [layer.weight.len(), layer.bias.len()])
+        .collect();
+    if first.len() != sizes.len() || second.len() != sizes.len() {
+        return Err(invalid(format!(
+            "the snapshot has {} and {} Adam moment tensors, expected {}",
+            first.len(),
+            second.len(),
+            sizes.len()
+        )));
+    }
+    sizes
+        .iter()
+        .zip(first.iter().zip(second))
+        .enumerate()
+        .map(|(i, (size, (m, v)))| {
+            let m = unpack_f32(m, *size)
+                .map_err(|e| invalid(format!("`adam_first_moments[{i}]`: {e}")))?;
+            let v = unpack_f32(v, *size)
+                .map_err(|e| invalid(format!("`adam_second_moments[{i}]`: {e}")))?;
+            Ok((m, v))
+        })
+        .collect()
+}
+
+/// The training and held-out rows of an unfinished snapshot: together every index of the
+/// `rows`-row training set exactly once.
+fn snapshot_rows(
+    message: &v1::RefitSnapshot,
+    rows: usize,
+) -> Result<(Vec<usize>, Vec<usize>), WireError> {
+    if message.train_rows.len() + message.test_rows.len() != rows {
+        return Err(invalid(format!(
+            "the snapshot's `train_rows` and `test_rows` hold {} indices, the training set has {rows} rows",
+            message.train_rows.len() + message.test_rows.len()
+        )));
+    }
+    let mut seen = vec![false; rows];
+    for (field, indices) in [
+        ("train_rows", &message.train_rows),
+        ("test_rows", &message.test_rows),
+    ] {
+        for index in indices {
+            let slot = seen.get_mut(*index as usize).ok_or_else(|| {
+                invalid(format!(
+                    "the snapshot's `{field}` holds {index}, the training set has {rows} rows"
+                ))
+            })?;
+            if std::mem::replace(slot, true) {
+                return Err(invalid(format!(
+                    "the snapshot's `{field}` repeats row {index}"
+                )));
+            }
+        }
+    }
+    let to_usize = |indices: &[u32]| indices.iter().map(|i| *i as usize).collect();
+    Ok((to_usize(&message.train_rows), to_usize(&message.test_rows)))
 }
 
 #[cfg(test)]

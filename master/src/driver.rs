@@ -17,7 +17,7 @@ use crate::evaluator::{Evaluator, EvaluatorError};
 use std::sync::Arc;
 
 use crate::operators::{
-    self, Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer,
+    self, Candidate, Operator, Origin, RefitReport, RefitStore, RefitWatcher, RemoteTrainer,
 };
 use crate::rng::{self, ChaCha8Rng, Stream};
 
@@ -175,6 +175,13 @@ impl Experiment {
     /// give the bits training here would, and a refit it cannot take is trained here).
     pub fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
         self.operator.train_refits_on(trainer);
+    }
+
+    /// Keeps snapshots of every later autoencoder refit in `store`, and continues a refit
+    /// from the one there (results do not change: a resumed refit gives the bits of an
+    /// uninterrupted one).
+    pub fn keep_refits(&mut self, store: Arc<dyn RefitStore>) {
+        self.operator.keep_refits(store);
     }
 
     /// The archive as it stands.

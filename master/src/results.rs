@@ -2,11 +2,13 @@
 //! service, so both leave the same files.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use poms_envs::Evaluation;
 use poms_proto::v1;
 
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::refit_file::{self, RefitFile};
 use crate::checkpoint::{self, CheckpointError};
 use crate::config::{ExperimentSpec, SpecError};
 use crate::cost::CostError;
@@ -139,6 +141,8 @@ pub fn run_files(dir: &Path) -> Vec<PathBuf> {
         archive.params,
         checkpoint::path_in(dir),
         dir.join(format!("{}.tmp", checkpoint::CHECKPOINT_FILE)),
+        refit_file::path_in(dir),
+        dir.join(format!("{}.tmp", refit_file::REFIT_FILE)),
         dir.join(CANCELLED_MARKER),
         dir.join(FAILED_MARKER),
     ]
@@ -422,6 +426,7 @@ fn drive(
     mut log: LogWriter,
     observer: &mut dyn Observer,
 ) -> Result<(), ResultsError> {
+    experiment.keep_refits(Arc::new(RefitFile::new(dir, refit_file::interval()?)));
     let mut go = || -> Result<(), ResultsError> {
         while let Some(step) = experiment.step(evaluator)? {
             let mut all = Fanout(vec![&mut coverage, &mut log, &mut *observer]);
@@ -441,6 +446,8 @@ fn drive(
                 let mut position = log.sync()?;
                 position.coverage_rows = step.record.iteration + 1;
                 checkpoint::write(dir, &experiment.checkpoint(spec_text, position))?;
+                // The refit it kept is now behind the checkpoint.
+                refit_file::remove(dir)?;
                 observer
                     .checkpointed(&step.record)
                     .map_err(DriverError::Observer)?;
@@ -456,6 +463,7 @@ fn drive(
     let files = ArchiveFiles::in_dir(dir);
     write_archive(experiment.archive(), &files).map_err(io(&files.csv))?;
     checkpoint::remove(dir)?;
+    refit_file::remove(dir)?;
     Ok(())
 }
 

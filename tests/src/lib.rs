@@ -274,6 +274,20 @@ pub fn wait_for_file_lines(path: &Path, lines: usize) {
     }
 }
 
+/// Waits (bounded by [`WAIT`]) until a file exists at `path`.
+pub fn wait_for_file(path: &Path) {
+    let deadline = Instant::now() + WAIT;
+    while !path.is_file() {
+        assert!(
+            Instant::now() < deadline,
+            "{} did not appear within {WAIT:?}",
+            path.display()
+        );
+        // Bounded poll of a file the process writes; not a fixed wait.
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
 /// Waits (bounded by [`WAIT`]) until the file at `path` contains `needle`.
 pub fn wait_for_file_text(path: &Path, needle: &str) {
     let deadline = Instant::now() + WAIT;

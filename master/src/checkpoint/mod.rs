@@ -7,9 +7,12 @@
 //! refits; Adam restarts at every refit, so no optimiser state is needed). A checkpoint is
 //! written with a temporary file, `fsync` and `rename`, after the log and `coverage.csv`
 //! were flushed to disk, so the file on disk is always a complete earlier checkpoint and
-//! everything it points to is on disk too.
+//! everything it points to is on disk too. The one exception to "loop boundaries" is a
+//! refit in progress, which can train for hours: [`refit_file`] keeps its snapshot
+//! beside the checkpoint (with Adam's state, which a refit does need mid-way).
 
 pub mod codec;
+pub mod refit_file;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -76,15 +79,19 @@ pub fn path_in(dir: &Path) -> PathBuf {
 /// Writes `checkpoint` to `dir/checkpoint.pb` atomically: a reader (or a crash) sees the
 /// previous checkpoint or this one, never a mix.
 pub fn write(dir: &Path, checkpoint: &v1::Checkpoint) -> Result<(), CheckpointError> {
-    let path = path_in(dir);
-    let temporary = dir.join(format!("{CHECKPOINT_FILE}.tmp"));
+    write_atomically(dir, CHECKPOINT_FILE, &checkpoint.encode_to_vec())
+}
+
+/// Writes `bytes` to `dir/name` through a temporary file, `fsync` and `rename`.
+fn write_atomically(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let path = dir.join(name);
+    let temporary = dir.join(format!("{name}.tmp"));
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| CheckpointError::Io { path, source }
     };
     let mut file = std::fs::File::create(&temporary).map_err(io(&temporary))?;
-    file.write_all(&checkpoint.encode_to_vec())
-        .map_err(io(&temporary))?;
+    file.write_all(bytes).map_err(io(&temporary))?;
     file.sync_all().map_err(io(&temporary))?;
     drop(file);
     std::fs::rename(&temporary, &path).map_err(io(&path))?;
@@ -141,11 +148,18 @@ pub fn read_bounded(dir: &Path, most: u64) -> Result<v1::Checkpoint, CheckpointE
 
 /// Removes the checkpoint of a finished run (it is a copy of the final archive).
 pub fn remove(dir: &Path) -> Result<(), CheckpointError> {
-    let path = path_in(dir);
-    match std::fs::remove_file(&path) {
+    remove_file(&path_in(dir))
+}
+
+/// Removes `path` if it exists.
+fn remove_file(path: &Path) -> Result<(), CheckpointError> {
+    match std::fs::remove_file(path) {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(source) => Err(CheckpointError::Io { path, source }),
+        Err(source) => Err(CheckpointError::Io {
+            path: path.to_owned(),
+            source,
+        }),
     }
 }
 

@@ -27,7 +27,8 @@ use super::poms::{LearnedManifold, ManifoldKind};
 use std::sync::Arc;
 
 use super::{
-    Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer, sampling, selection,
+    Candidate, Operator, Origin, RefitReport, RefitStore, RefitWatcher, RemoteTrainer, sampling,
+    selection,
 };
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
@@ -260,6 +261,10 @@ impl Operator for Dde {
 
     fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
         self.manifold.train_on(trainer);
+    }
+
+    fn keep_refits(&mut self, store: Arc<dyn RefitStore>) {
+        self.manifold.keep_in(store);
     }
 
     /// The bandit goes in `BanditState`: `counts` the counts, `values` the moving-average

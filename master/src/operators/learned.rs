@@ -16,14 +16,16 @@ use std::sync::Arc;
 
 use poms_proto::{pack_f32, unpack_f32, v1};
 
-use super::{Candidate, Origin, RefitDetail, RefitReport, RefitWatcher, RemoteTrainer};
+use super::{Candidate, Origin, RefitDetail, RefitReport, RefitStore, RefitWatcher, RemoteTrainer};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{CheckpointError, codec};
 use crate::config::{LatentSpread, ManifoldSettings, Mixing, MixingErrors};
 use crate::manifold::Manifold;
 use crate::manifold::autoencoder::Autoencoder;
 use crate::manifold::pca::Pca;
-use crate::manifold::train::{TrainingSet, train_watched};
+use crate::manifold::snapshot::{RefitSnapshot, refit_inputs};
+use crate::manifold::train::{Resume, TrainingSet, train_resumable};
+use crate::manifold::wire::SnapshotShape;
 use crate::rng::ChaCha8Rng;
 
 /// Which manifold is learnt.
@@ -71,6 +73,8 @@ pub struct LearnedManifold {
     watcher: Option<RefitWatcher>,
     /// Where autoencoder refits are offered before they are trained here, if anywhere.
     trainer: Option<Arc<dyn RemoteTrainer>>,
+    /// Where snapshots of autoencoder refits are kept and found, if anywhere.
+    store: Option<Arc<dyn RefitStore>>,
 }
 
 impl LearnedManifold {
@@ -90,7 +94,14 @@ impl LearnedManifold {
             training_cells: HashSet::new(),
             watcher: None,
             trainer: None,
+            store: None,
         }
+    }
+
+    /// Keeps snapshots of every later autoencoder refit in `store`, and continues a refit
+    /// from the snapshot of it found there (rather than offering it to a trainer).
+    pub fn keep_in(&mut self, store: Arc<dyn RefitStore>) {
+        self.store = Some(store);
     }
 
     /// Offers every later autoencoder refit to `trainer`.
@@ -204,16 +215,38 @@ impl LearnedManifold {
                 .as_ref()
                 .map_or(ControlFlow::Continue(()), |w| w.notify(progress))
         };
-        let elsewhere = self
-            .trainer
-            .as_ref()
-            .and_then(|t| t.train(&current, data, &config, rng, &mut on_epoch));
-        let (trained, report) = match elsewhere {
-            Some((trained, report, after)) => {
+        // A refit interrupted earlier continues here from its snapshot.
+        let kept = self.store.as_deref().map(|store| {
+            let shape = SnapshotShape {
+                inputs: refit_inputs(&current, data, &config, rng),
+                rows: data.len(),
+                params: self.params,
+                hidden: s.hidden_size,
+                latent: s.latent_size,
+                max_epochs: config.max_epochs,
+            };
+            (store, shape.inputs, store.load(&shape))
+        });
+        let elsewhere = match (&kept, &self.trainer) {
+            (Some((_, _, Some(_))), _) | (_, None) => None,
+            (_, Some(trainer)) => trainer.train(&current, data, &config, rng, &mut on_epoch),
+        };
+        let (trained, report) = match (elsewhere, kept) {
+            (Some((trained, report, after)), kept) => {
                 *rng = after;
+                if let Some((store, inputs, _)) = kept {
+                    store.keep(&RefitSnapshot::finished(inputs, &trained, &report, rng));
+                }
                 (trained, report)
             }
-            None => train_watched(&current, data, &config, rng, &mut on_epoch),
+            (None, kept) => {
+                let resume = kept.map(|(keeper, inputs, from)| Resume {
+                    inputs,
+                    from,
+                    keeper,
+                });
+                train_resumable(&current, data, &config, rng, &mut on_epoch, resume)
+            }
         };
         let detail = RefitDetail {
             train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),

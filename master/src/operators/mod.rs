@@ -37,7 +37,9 @@ use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
 use crate::config::{Algo, ExperimentSpec};
 use crate::manifold::autoencoder::Autoencoder;
+use crate::manifold::snapshot::{RefitKeeper, RefitSnapshot};
 use crate::manifold::train::{EpochProgress, TrainConfig, TrainReport};
+use crate::manifold::wire::SnapshotShape;
 use crate::rng::ChaCha8Rng;
 
 /// Hears a refit's progress after every epoch, for people watching (a progress bar). It
@@ -79,6 +81,13 @@ pub trait RemoteTrainer: Send + Sync + std::fmt::Debug {
         rng: &ChaCha8Rng,
         on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
     ) -> Option<(Autoencoder, TrainReport, ChaCha8Rng)>;
+}
+
+/// Where an experiment keeps snapshots of its autoencoder refits, so a run killed in the
+/// middle of one continues it (`checkpoint::refit_file`).
+pub trait RefitStore: RefitKeeper + Send + Sync {
+    /// The kept snapshot of the refit `shape` describes, if there is one that fits it.
+    fn load(&self, shape: &SnapshotShape) -> Option<RefitSnapshot>;
 }
 
 /// How a candidate was made (logged per evaluation, and the basis of the mixing ratio).
@@ -170,6 +179,10 @@ pub trait Operator: Send {
     /// Offers every later autoencoder refit to `trainer` (operators that train none
     /// ignore it).
     fn train_refits_on(&mut self, _trainer: Arc<dyn RemoteTrainer>) {}
+
+    /// Keeps snapshots of every later autoencoder refit in `store` and continues a refit
+    /// from the one kept there (operators that train none ignore it).
+    fn keep_refits(&mut self, _store: Arc<dyn RefitStore>) {}
 
     /// The state a checkpoint must keep (learned models, bandit statistics); empty for
     /// operators that keep nothing between iterations.

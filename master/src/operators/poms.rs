@@ -13,7 +13,8 @@ pub use super::learned::{LearnedManifold, ManifoldKind, ParentCode};
 use std::sync::Arc;
 
 use super::{
-    Candidate, Operator, Origin, RefitReport, RefitWatcher, RemoteTrainer, sampling, selection,
+    Candidate, Operator, Origin, RefitReport, RefitStore, RefitWatcher, RemoteTrainer, sampling,
+    selection,
 };
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::CheckpointError;
@@ -152,6 +153,10 @@ impl Operator for LatentSearch {
 
     fn train_refits_on(&mut self, trainer: Arc<dyn RemoteTrainer>) {
         self.manifold.train_on(trainer);
+    }
+
+    fn keep_refits(&mut self, store: Arc<dyn RefitStore>) {
+        self.manifold.keep_in(store);
     }
 
     fn save_state(&self) -> v1::OperatorState {

@@ -1,0 +1,248 @@
+//! `refit.pb`: the snapshot of the autoencoder refit an experiment is in (or has just
+//! finished), beside its `checkpoint.pb`.
+//!
+//! A checkpoint is written at a loop boundary, before the next loop's refit; at the
+//! `paper` schedule that refit may train for hours, and a run killed during it would train
+//! it again from its first epoch. So while a refit trains, its snapshot is written here
+//! every [`interval`] (and once when it ends); a resumed run finds the snapshot of the
+//! refit it is about to run (the digest of the refit's inputs must match) and continues
+//! it, with the bits of an uninterrupted refit. The next checkpoint removes the file.
+//! A snapshot is a convenience: one that cannot be written or read is reported and the
+//! refit trains from its start, with the same results.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Duration;
+
+use poms_proto::v1;
+use prost::Message;
+
+use super::CheckpointError;
+use crate::manifold::snapshot::{RefitKeeper, RefitSnapshot};
+use crate::manifold::wire::{SnapshotShape, snapshot_from_wire, snapshot_to_wire};
+use crate::operators::RefitStore;
+
+/// File name of the refit snapshot inside a results folder.
+pub const REFIT_FILE: &str = "refit.pb";
+
+/// The environment variable that sets [`interval`].
+pub const INTERVAL_VARIABLE: &str = "POMS_REFIT_SNAPSHOT_SECS";
+
+/// Seconds between snapshots unless [`INTERVAL_VARIABLE`] says otherwise: a snapshot of a
+/// Bipedal-Kicker-sized model (~1.3 M floats with Adam's moments) takes ~10 ms to write.
+pub const DEFAULT_INTERVAL_SECS: u64 = 60;
+
+/// Most seconds [`INTERVAL_VARIABLE`] may ask for (a day).
+const MAX_INTERVAL_SECS: u64 = 86_400;
+
+/// How long a refit trains between snapshots: [`INTERVAL_VARIABLE`] in whole seconds
+/// (0: after every epoch), else [`DEFAULT_INTERVAL_SECS`].
+pub fn interval() -> Result<Duration, CheckpointError> {
+    interval_from(std::env::var_os(INTERVAL_VARIABLE).as_deref())
+}
+
+fn interval_from(value: Option<&std::ffi::OsStr>) -> Result<Duration, CheckpointError> {
+    let Some(value) = value else {
+        return Ok(Duration::from_secs(DEFAULT_INTERVAL_SECS));
+    };
+    value
+        .to_str()
+        .and_then(|text| text.trim().parse::<u64>().ok())
+        .filter(|secs| *secs <= MAX_INTERVAL_SECS)
+        .map(Duration::from_secs)
+        .ok_or_else(|| {
+            CheckpointError::Invalid(format!(
+                "{INTERVAL_VARIABLE} is {value:?}: give whole seconds from 0 (after every \
+                 epoch) to {MAX_INTERVAL_SECS}"
+            ))
+        })
+}
+
+/// Path of the refit snapshot in results folder `dir`.
+pub fn path_in(dir: &Path) -> PathBuf {
+    dir.join(REFIT_FILE)
+}
+
+/// Removes `dir`'s refit snapshot (stale once a later checkpoint exists).
+pub fn remove(dir: &Path) -> Result<(), CheckpointError> {
+    super::remove_file(&path_in(dir))
+}
+
+/// The refit snapshots of the experiment in one results folder.
+#[derive(Debug)]
+pub struct RefitFile {
+    dir: PathBuf,
+    interval: Duration,
+    /// Whether a failed write was reported already (once per run is enough).
+    warned: Mutex<bool>,
+}
+
+impl RefitFile {
+    /// Snapshots in `dir`, every `interval` while a refit trains.
+    pub fn new(dir: &Path, interval: Duration) -> Self {
+        Self {
+            dir: dir.to_owned(),
+            interval,
+            warned: Mutex::new(false),
+        }
+    }
+
+    fn read(&self, shape: &SnapshotShape) -> Result<Option<RefitSnapshot>, String> {
+        use std::io::Read;
+        let path = path_in(&self.dir);
+        let file = match std::fs::File::open(&path) {
+            Ok(file) => file,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(e.to_string()),
+        };
+        // Weights and both Adam moments, the rows' indices and the curves, with room for
+        // the framing: anything larger is not a snapshot of this refit.
+        let weights = (shape.params * shape.hidden * 2 + shape.hidden * shape.latent * 2) as u64;
+        let most = 16 * weights + 8 * shape.rows as u64 + 24 * shape.max_epochs + (1 << 20);
+        let mut bytes = Vec::new();
+        file.take(most + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| e.to_string())?;
+        if bytes.len() as u64 > most {
+            return Err(format!(
+                "it is larger than the {most} bytes this refit's snapshot can take"
+            ));
+        }
+        let message = v1::RefitSnapshot::decode(bytes.as_slice()).map_err(|e| e.to_string())?;
+        if message.inputs != shape.inputs {
+            // A snapshot of an earlier refit (a run killed after its refit, say): not ours.
+            return Ok(None);
+        }
+        snapshot_from_wire(&message, shape)
+            .map(Some)
+            .map_err(|e| e.0)
+    }
+}
+
+impl RefitKeeper for RefitFile {
+    fn interval(&self) -> Duration {
+        self.interval
+    }
+
+    fn keep(&self, snapshot: &RefitSnapshot) {
+        let bytes = snapshot_to_wire(snapshot).encode_to_vec();
+        if let Err(error) = super::write_atomically(&self.dir, REFIT_FILE, &bytes) {
+            let mut warned = self.warned.lock().unwrap_or_else(|e| e.into_inner());
+            if !*warned {
+                *warned = true;
+                tracing::warn!(%error, "could not keep a snapshot of the refit; a run resumed during it will train it from its start");
+            }
+        }
+    }
+}
+
+impl RefitStore for RefitFile {
+    fn load(&self, shape: &SnapshotShape) -> Option<RefitSnapshot> {
+        match self.read(shape) {
+            Ok(Some(snapshot)) => {
+                let path = path_in(&self.dir);
+                if snapshot.finished {
+                    tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit had finished before the run stopped: taken from its snapshot");
+                } else {
+                    tracing::info!(path = %path.display(), epoch = snapshot.epochs, max_epochs = shape.max_epochs, "resuming the refit from its snapshot");
+                }
+                Some(snapshot)
+            }
+            Ok(None) => None,
+            Err(problem) => {
+                tracing::warn!(path = %path_in(&self.dir).display(), %problem, "ignoring the refit snapshot; the refit trains from its start");
+                None
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::ffi::OsStr;
+    use std::ops::ControlFlow;
+
+    use super::*;
+    use crate::manifold::autoencoder::Autoencoder;
+    use crate::manifold::planted::planted_manifold;
+    use crate::manifold::snapshot::refit_inputs;
+    use crate::manifold::train::{Resume, TrainConfig, train_resumable};
+    use crate::rng::{Stream, stream};
+
+    #[test]
+    fn the_interval_is_whole_seconds_and_anything_else_is_refused_by_name() {
+        assert_eq!(
+            interval_from(None).expect("default"),
+            Duration::from_secs(60)
+        );
+        assert_eq!(
+            interval_from(Some(OsStr::new("0"))).expect("0"),
+            Duration::ZERO
+        );
+        assert_eq!(
+            interval_from(Some(OsStr::new(" 5 "))).expect("5"),
+            Duration::from_secs(5)
+        );
+        for bad in ["-1", "1.5", "soon", "86401"] {
+            let error = interval_from(Some(OsStr::new(bad)))
+                .expect_err(bad)
+                .to_string();
+            assert!(
+                error.contains(INTERVAL_VARIABLE) && error.contains(bad),
+                "{error}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_kept_snapshot_is_found_by_its_own_refit_only_and_a_damaged_file_is_ignored() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let file = RefitFile::new(dir.path(), Duration::from_secs(3600));
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
+        let rows = planted_manifold(32, 2);
+        let config = TrainConfig {
+            max_epochs: 3,
+            ..TrainConfig::fast(8, 0.25)
+        };
+        let rng = stream(3, Stream::Manifold);
+        let shape = SnapshotShape {
+            inputs: refit_inputs(&ae, &rows, &config, &rng),
+            rows: rows.len(),
+            params: 60,
+            hidden: 8,
+            latent: 2,
+            max_epochs: 3,
+        };
+        assert_eq!(file.load(&shape), None, "nothing kept yet");
+        // The interval is an hour: only the finished refit is kept.
+        train_resumable(
+            &ae,
+            &rows,
+            &config,
+            &mut rng.clone(),
+            &mut |_| ControlFlow::Continue(()),
+            Some(Resume {
+                inputs: shape.inputs,
+                from: None,
+                keeper: &file,
+            }),
+        );
+        let kept = file.load(&shape).expect("found by its refit");
+        assert!(kept.finished && kept.epochs == 3);
+        assert!(!dir.path().join("refit.pb.tmp").exists());
+
+        let other = SnapshotShape {
+            inputs: shape.inputs ^ 1,
+            ..shape
+        };
+        assert_eq!(
+            file.load(&other),
+            None,
+            "another refit's snapshot is not used"
+        );
+        std::fs::write(path_in(dir.path()), b"not a snapshot").expect("overwrite");
+        assert_eq!(file.load(&shape), None, "a damaged file is ignored");
+        remove(dir.path()).expect("removed");
+        remove(dir.path()).expect("removing twice is fine");
+    }
+}
