@@ -65,7 +65,7 @@ impl Adam {
         moments: Vec<(Vec<f32>, Vec<f32>)>,
     ) -> Option<Self> {
         let time = i32::try_from(steps).ok()?;
-        if (time == 0) != moments.is_empty() {
+        if (time == 0) != moments.is_empty() || moments.iter().any(|(m, v)| m.len() != v.len()) {
             return None;
         }
         Some(Self {

@@ -287,6 +287,51 @@ mod tests {
     }
 
     #[test]
+    fn a_snapshot_that_cannot_be_this_refit_s_is_passed_over_and_the_refit_starts_afresh() {
+        let (ae, rows, config) = refit();
+        let start = stream(25, Stream::Manifold);
+        let inputs = refit_inputs(&ae, &rows, &config, &start);
+        let kept = KeepAll::default();
+        let mut rng = start.clone();
+        let uninterrupted = train_resumable(
+            &ae,
+            &rows,
+            &config,
+            &mut rng,
+            &mut |_| ControlFlow::Continue(()),
+            Some(Resume {
+                inputs,
+                from: None,
+                keeper: &kept,
+            }),
+        );
+        let expected = bits(&uninterrupted, &rng);
+        let good = kept.0.borrow()[3].clone();
+        let mut short_rows = good.clone();
+        short_rows.train_rows.pop();
+        let mut short_moment = good.clone();
+        short_moment.adam_moments[2].0.pop();
+        let mut no_steps = good;
+        no_steps.adam_steps = 0;
+        for bad in [short_rows, short_moment, no_steps] {
+            let mut rng = start.clone();
+            let again = train_resumable(
+                &ae,
+                &rows,
+                &config,
+                &mut rng,
+                &mut |_| ControlFlow::Continue(()),
+                Some(Resume {
+                    inputs,
+                    from: Some(bad),
+                    keeper: &KeepAll::default(),
+                }),
+            );
+            assert_eq!(bits(&again, &rng), expected);
+        }
+    }
+
+    #[test]
     fn a_snapshot_of_another_refit_or_of_the_wrong_sizes_is_refused_with_its_field_named() {
         let (ae, rows, config) = refit();
         let start = stream(24, Stream::Manifold);

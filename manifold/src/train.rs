@@ -419,18 +419,58 @@ impl Progress {
         }
     }
 
-    /// The progress `snapshot` kept, with the stream where it was.
-    fn restore(snapshot: RefitSnapshot, rng: &mut ChaCha8Rng) -> Self {
+    /// The progress `snapshot` kept, with the stream where it was; `None` (and `rng`
+    /// untouched) if it cannot be this refit's: rows or layers of other sizes, or an
+    /// optimiser that does not hold together. [`crate::wire::snapshot_from_wire`] refuses
+    /// such a snapshot with the field named; this guards the library's other callers.
+    fn restore(
+        snapshot: RefitSnapshot,
+        ae: &Autoencoder,
+        data: &[Vec<f32>],
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Self> {
+        let rows = snapshot.train_rows.len() + snapshot.test_rows.len();
+        let rows_fit = snapshot.finished
+            || (rows == data.len()
+                && snapshot
+                    .train_rows
+                    .iter()
+                    .chain(&snapshot.test_rows)
+                    .all(|r| *r < data.len()));
+        let shapes = |layers: &[Dense; 4]| {
+            layers
+                .iter()
+                .map(|l| (l.inputs, l.outputs))
+                .collect::<Vec<_>>()
+        };
+        let tensor_sizes: Vec<usize> = snapshot
+            .layers
+            .iter()
+            .flat_map(|l| [l.weight.len(), l.bias.len()])
+            .collect();
+        let moments_fit = snapshot.adam_moments.is_empty()
+            || snapshot
+                .adam_moments
+                .iter()
+                .map(|(m, _)| m.len())
+                .eq(tensor_sizes.iter().copied());
+        if !rows_fit || !moments_fit || shapes(&snapshot.layers) != shapes(&layers_of(ae)) {
+            return None;
+        }
+        // A finished refit takes no more steps.
+        let optimiser = if snapshot.finished {
+            Adam::new(ADAM.0, ADAM.1, ADAM.2)
+        } else {
+            Adam::restored(
+                ADAM.0,
+                ADAM.1,
+                ADAM.2,
+                snapshot.adam_steps,
+                snapshot.adam_moments,
+            )?
+        };
         *rng = snapshot.rng;
-        let optimiser = Adam::restored(
-            ADAM.0,
-            ADAM.1,
-            ADAM.2,
-            snapshot.adam_steps,
-            snapshot.adam_moments,
-        )
-        .unwrap_or_else(|| Adam::new(ADAM.0, ADAM.1, ADAM.2));
-        Self {
+        Some(Self {
             layers: Arc::new(snapshot.layers),
             optimiser,
             train_rows: snapshot.train_rows,
@@ -439,15 +479,16 @@ impl Progress {
             train_curve: snapshot.train_curve,
             epochs: snapshot.epochs,
             finished: snapshot.finished,
-        }
+        })
     }
 
     fn snapshot(&self, inputs: u64, rng: &ChaCha8Rng) -> RefitSnapshot {
         let (adam_steps, moments) = self.optimiser.state();
-        let (adam_moments, train_rows, test_rows) = if self.finished {
-            (Vec::new(), Vec::new(), Vec::new())
+        let (adam_steps, adam_moments, train_rows, test_rows) = if self.finished {
+            (0, Vec::new(), Vec::new(), Vec::new())
         } else {
             (
+                adam_steps,
                 moments.to_vec(),
                 self.train_rows.clone(),
                 self.test_rows.clone(),
@@ -481,20 +522,18 @@ pub fn train_resumable(
     on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
     resume: Option<Resume<'_>>,
 ) -> (Autoencoder, TrainReport) {
-    let (mut progress, keeper) = match resume {
+    let (from, keeper) = match resume {
         Some(Resume {
             inputs,
             from,
             keeper,
-        }) => {
-            let progress = match from {
-                Some(snapshot) => Progress::restore(snapshot, rng),
-                None => Progress::start(ae, data, config, rng),
-            };
-            (progress, Some((keeper, inputs)))
-        }
-        None => (Progress::start(ae, data, config, rng), None),
+        }) => (from, Some((keeper, inputs))),
+        None => (None, None),
     };
+    let mut progress = from
+        .and_then(|snapshot| Progress::restore(snapshot, ae, data, rng))
+        .unwrap_or_else(|| Progress::start(ae, data, config, rng));
+    let was_finished = progress.finished;
     let held_out = !progress.test_rows.is_empty() || !progress.curve.is_empty();
     let test = Arc::new(rows_array(data, &progress.test_rows));
     let mut abandoned = false;
@@ -560,6 +599,7 @@ pub fn train_resumable(
     progress.finished = true;
     if let Some((keeper, inputs)) = keeper
         && !abandoned
+        && !was_finished
     {
         keeper.keep(&progress.snapshot(inputs, rng));
     }

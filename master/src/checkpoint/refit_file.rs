@@ -11,7 +11,7 @@
 //! refit trains from its start, with the same results.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use poms_proto::v1;
@@ -74,7 +74,7 @@ pub struct RefitFile {
     dir: PathBuf,
     interval: Duration,
     /// Whether a failed write was reported already (once per run is enough).
-    warned: Mutex<bool>,
+    warned: AtomicBool,
 }
 
 impl RefitFile {
@@ -83,7 +83,7 @@ impl RefitFile {
         Self {
             dir: dir.to_owned(),
             interval,
-            warned: Mutex::new(false),
+            warned: AtomicBool::new(false),
         }
     }
 
@@ -127,9 +127,7 @@ impl RefitKeeper for RefitFile {
     fn keep(&self, snapshot: &RefitSnapshot) {
         let bytes = snapshot_to_wire(snapshot).encode_to_vec();
         if let Err(error) = super::write_atomically(&self.dir, REFIT_FILE, &bytes) {
-            let mut warned = self.warned.lock().unwrap_or_else(|e| e.into_inner());
-            if !*warned {
-                *warned = true;
+            if !self.warned.swap(true, Ordering::Relaxed) {
                 tracing::warn!(%error, "could not keep a snapshot of the refit; a run resumed during it will train it from its start");
             }
         }
