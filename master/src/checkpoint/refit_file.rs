@@ -28,8 +28,9 @@ pub const REFIT_FILE: &str = "refit.pb";
 /// The environment variable that sets [`interval`].
 pub const INTERVAL_VARIABLE: &str = "POMS_REFIT_SNAPSHOT_SECS";
 
-/// Seconds between snapshots unless [`INTERVAL_VARIABLE`] says otherwise: a snapshot of a
-/// Bipedal-Kicker-sized model (~1.3 M floats with Adam's moments) takes ~10 ms to write.
+/// Seconds between snapshots unless [`INTERVAL_VARIABLE`] says otherwise: a Bipedal-Kicker
+/// snapshot (P = 2180, H = 100: 5.5 MB with Adam's moments) took ~20 ms to write, `fsync`
+/// (9 ms) and rename on the 2-core VM, so once a minute costs a refit ~0.05%.
 pub const DEFAULT_INTERVAL_SECS: u64 = 60;
 
 /// Most seconds [`INTERVAL_VARIABLE`] may ask for (a day).
