@@ -42,16 +42,21 @@ pub struct RefitSnapshot {
     pub test_curve: Vec<f64>,
     /// The mean training loss of every epoch.
     pub train_curve: Vec<f64>,
+    /// Wall-clock seconds spent training so far, in every process that trained it (not
+    /// part of the refit's bits).
+    pub seconds: f64,
 }
 
 impl RefitSnapshot {
     /// The snapshot of a refit that ended with `trained`, `report` and the stream `rng`
-    /// (one trained elsewhere, say: nothing of it is left to run).
+    /// after `seconds` of training (one trained elsewhere, say: nothing of it is left to
+    /// run).
     pub fn finished(
         inputs: u64,
         trained: &Autoencoder,
         report: &TrainReport,
         rng: &ChaCha8Rng,
+        seconds: f64,
     ) -> Self {
         Self {
             inputs,
@@ -70,6 +75,7 @@ impl RefitSnapshot {
             test_rows: Vec::new(),
             test_curve: report.test_curve.clone(),
             train_curve: report.train_curve.clone(),
+            seconds,
         }
     }
 }
@@ -249,6 +255,7 @@ mod tests {
             let restored = through_the_wire(snapshot, &shape);
             assert_eq!(&restored, snapshot);
             let mut heard = Vec::new();
+            let resumed_kept = KeepAll::default();
             // The stream the caller passes is replaced by the snapshot's.
             let mut rng = stream(99, Stream::Manifold);
             let resumed = train_resumable(
@@ -263,9 +270,13 @@ mod tests {
                 Some(Resume {
                     inputs: shape.inputs,
                     from: Some(restored),
-                    keeper: &KeepAll::default(),
+                    keeper: &resumed_kept,
                 }),
             );
+            // The training time carries on from the snapshot's.
+            if let Some(last) = resumed_kept.0.borrow().last() {
+                assert!(last.seconds >= snapshot.seconds);
+            }
             assert_eq!(
                 bits(&resumed, &rng),
                 expected,

@@ -397,6 +397,10 @@ struct Progress {
     train_curve: Vec<f64>,
     epochs: u64,
     finished: bool,
+    /// Seconds of training before this process took the refit up (from its snapshot).
+    earlier_seconds: f64,
+    /// When this process took it up.
+    started: std::time::Instant,
 }
 
 impl Progress {
@@ -416,6 +420,8 @@ impl Progress {
             train_curve: Vec::new(),
             epochs: 0,
             finished: false,
+            earlier_seconds: 0.0,
+            started: std::time::Instant::now(),
         }
     }
 
@@ -479,6 +485,8 @@ impl Progress {
             train_curve: snapshot.train_curve,
             epochs: snapshot.epochs,
             finished: snapshot.finished,
+            earlier_seconds: snapshot.seconds,
+            started: std::time::Instant::now(),
         })
     }
 
@@ -506,6 +514,7 @@ impl Progress {
             test_rows,
             test_curve: self.curve.clone(),
             train_curve: self.train_curve.clone(),
+            seconds: self.earlier_seconds + self.started.elapsed().as_secs_f64(),
         }
     }
 }

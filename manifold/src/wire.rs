@@ -396,6 +396,7 @@ pub fn snapshot_to_wire(snapshot: &RefitSnapshot) -> v1::RefitSnapshot {
         test_rows: rows(&snapshot.test_rows),
         test_curve: snapshot.test_curve.clone(),
         train_curve: snapshot.train_curve.clone(),
+        seconds: snapshot.seconds,
     }
 }
 
@@ -458,6 +459,12 @@ pub fn snapshot_from_wire(
         )));
     }
     let rng = rng_from_wire(message.rng.as_ref(), "snapshot")?;
+    if !(message.seconds.is_finite() && message.seconds >= 0.0) {
+        return Err(invalid(format!(
+            "the snapshot's `seconds` is {}, not a finite number from 0",
+            message.seconds
+        )));
+    }
     let (adam_moments, train_rows, test_rows) = if message.finished {
         (Vec::new(), Vec::new(), Vec::new())
     } else {
@@ -482,6 +489,7 @@ pub fn snapshot_from_wire(
         test_rows,
         test_curve: message.test_curve.clone(),
         train_curve: message.train_curve.clone(),
+        seconds: message.seconds,
     })
 }
 

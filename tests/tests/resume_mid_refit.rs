@@ -79,6 +79,13 @@ fn a_run_killed_during_a_refit_continues_the_refit_and_ends_as_the_uninterrupted
         stderr.contains(&format!("epoch={}", snapshot.epochs)),
         "it continues at the snapshot's epoch: {stderr}"
     );
+    // The resumed run reports the refit with all its epochs (its seconds count the
+    // training before the kill too; timings are not asserted).
+    let stdout = String::from_utf8_lossy(&resumed.stdout);
+    assert!(
+        stdout.contains("refit for loop 1: 1500 epochs in "),
+        "{stdout}"
+    );
     assert_same_results(&reference, &interrupted);
     assert!(
         !snapshot_file.exists(),

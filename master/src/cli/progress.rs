@@ -1,4 +1,5 @@
-//! Progress for people: a bar on a terminal, and a stdout line per loop (its checkpoint).
+//! Progress for people: a bar on a terminal, and stdout lines per loop (its refit, its
+//! checkpoint).
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use poms_master::archive::{GridArchive, Insertion};
@@ -75,6 +76,21 @@ impl Observer for Progress {
         _: &[Insertion],
         _: &GridArchive,
     ) -> Result<(), ObserverError> {
+        if let Some(refit) = &record.refit {
+            // A refit can take most of a run's time: say what each one cost.
+            let seconds = refit.detail.as_ref().map_or(0.0, |d| d.seconds);
+            let what = if refit.epochs == 0 {
+                "fitted".to_owned()
+            } else {
+                format!("{} epochs", refit.epochs)
+            };
+            self.bar.suspend(|| {
+                println!(
+                    "refit for loop {}: {what} in {seconds:.1} s, test loss {:.2}",
+                    record.loop_index, refit.test_loss
+                );
+            });
+        }
         self.bar.set_position(record.evaluations);
         self.bar.set_message(format!(
             "coverage {:.2}% ({} cells) · loop {}",

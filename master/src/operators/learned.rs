@@ -161,6 +161,7 @@ impl LearnedManifold {
             ManifoldKind::Autoencoder => self.train_autoencoder(&data, rng),
             ManifoldKind::Pca => self.fit_pca(&data, rng),
         };
+        let scoring = std::time::Instant::now();
         self.codes.clear();
         let cells: Vec<usize> = archive.filled_cells().to_vec();
         let rows: Vec<&[f32]> = cells
@@ -195,6 +196,10 @@ impl LearnedManifold {
             // PCA: report the archive's mean squared reconstruction error instead.
             report.test_loss = mean(archive_codes.iter().map(|c| c.squared_error));
         }
+        // The refit's time includes scoring the archive under the new model.
+        if let Some(detail) = report.detail.as_mut() {
+            Arc::make_mut(detail).seconds += scoring.elapsed().as_secs_f64();
+        }
         Some(report)
     }
 
@@ -215,6 +220,7 @@ impl LearnedManifold {
                 .as_ref()
                 .map_or(ControlFlow::Continue(()), |w| w.notify(progress))
         };
+        let started = std::time::Instant::now();
         // A refit interrupted earlier continues here from its snapshot.
         let kept = self.store.as_deref().map(|store| {
             let shape = SnapshotShape {
@@ -227,6 +233,10 @@ impl LearnedManifold {
             };
             (store, shape.inputs, store.load(&shape))
         });
+        let earlier_seconds = kept
+            .as_ref()
+            .and_then(|(_, _, from)| from.as_ref())
+            .map_or(0.0, |snapshot| snapshot.seconds);
         let elsewhere = match (&kept, &self.trainer) {
             (Some((_, _, Some(_))), _) | (_, None) => None,
             (_, Some(trainer)) => trainer.train(&current, data, &config, rng, &mut on_epoch),
@@ -235,7 +245,10 @@ impl LearnedManifold {
             (Some((trained, report, after)), kept) => {
                 *rng = after;
                 if let Some((store, inputs, _)) = kept {
-                    store.keep(&RefitSnapshot::finished(inputs, &trained, &report, rng));
+                    let seconds = started.elapsed().as_secs_f64();
+                    store.keep(&RefitSnapshot::finished(
+                        inputs, &trained, &report, rng, seconds,
+                    ));
                 }
                 (trained, report)
             }
@@ -252,6 +265,7 @@ impl LearnedManifold {
             train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
             test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
             weights: trained.flat_weights(),
+            seconds: earlier_seconds + started.elapsed().as_secs_f64(),
         };
         self.ae = Some(trained);
         RefitReport {
@@ -262,6 +276,7 @@ impl LearnedManifold {
     }
 
     fn fit_pca(&mut self, data: &[Vec<f32>], rng: &mut ChaCha8Rng) -> RefitReport {
+        let started = std::time::Instant::now();
         let pca = Pca::fit(data, self.settings.latent_size, rng);
         let weights = pca
             .mean
@@ -275,6 +290,7 @@ impl LearnedManifold {
             epochs: 0,
             detail: Some(Arc::new(RefitDetail {
                 weights,
+                seconds: started.elapsed().as_secs_f64(),
                 ..RefitDetail::default()
             })),
         }

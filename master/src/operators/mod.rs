@@ -134,8 +134,10 @@ pub struct RefitReport {
     pub detail: Option<std::sync::Arc<RefitDetail>>,
 }
 
-/// The bulky part of a refit's report, logged on `/manifold/refits`.
-#[derive(Debug, Clone, PartialEq, Default)]
+/// The bulky part of a refit's report, logged on `/manifold/refits`. Two are equal when
+/// they computed the same (curves and weights): `seconds` is how long it took, which no
+/// run repeats.
+#[derive(Debug, Clone, Default)]
 pub struct RefitDetail {
     /// Mean training minibatch loss per epoch.
     pub train_curve: Vec<f32>,
@@ -145,6 +147,17 @@ pub struct RefitDetail {
     /// layer's weights `[in, out]` then biases, encoder first; PCA: the mean, then the
     /// P × M basis row-major, as f32).
     pub weights: Vec<f32>,
+    /// Wall-clock seconds the refit took (a resumed one: in every process that trained
+    /// it). Not part of the run's bits.
+    pub seconds: f64,
+}
+
+impl PartialEq for RefitDetail {
+    fn eq(&self, other: &Self) -> bool {
+        self.train_curve == other.train_curve
+            && self.test_curve == other.test_curve
+            && self.weights == other.weights
+    }
 }
 
 /// A search algorithm, as the driver sees it.
