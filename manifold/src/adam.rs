@@ -9,6 +9,9 @@
 
 use super::helper::Helper;
 
+/// One parameter tensor's first and second moments.
+pub type Moments = (Vec<f32>, Vec<f32>);
+
 /// Adam's hyperparameters and its per-tensor moments.
 #[derive(Debug, Clone)]
 pub struct Adam {
@@ -18,7 +21,7 @@ pub struct Adam {
     /// Steps taken so far.
     time: i32,
     /// First and second moments, one pair per parameter tensor (empty before step 1).
-    moments: Vec<(Vec<f32>, Vec<f32>)>,
+    moments: Vec<Moments>,
 }
 
 /// The per-step scalars of burn's formula.
@@ -50,7 +53,7 @@ impl Adam {
 
     /// The steps taken so far and the moments (first, second) of every parameter tensor:
     /// what a refit snapshot keeps so that training continues with the same bits.
-    pub fn state(&self) -> (u64, &[(Vec<f32>, Vec<f32>)]) {
+    pub fn state(&self) -> (u64, &[Moments]) {
         (u64::try_from(self.time).unwrap_or(0), &self.moments)
     }
 
@@ -62,7 +65,7 @@ impl Adam {
         beta_2: f32,
         epsilon: f32,
         steps: u64,
-        moments: Vec<(Vec<f32>, Vec<f32>)>,
+        moments: Vec<Moments>,
     ) -> Option<Self> {
         let time = i32::try_from(steps).ok()?;
         if (time == 0) != moments.is_empty() || moments.iter().any(|(m, v)| m.len() != v.len()) {

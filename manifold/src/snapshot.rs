@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use prost::Message;
 
+use crate::adam::Moments;
 use crate::autoencoder::{Autoencoder, Dense};
 use crate::rng::ChaCha8Rng;
 use crate::train::{TrainConfig, TrainReport};
@@ -31,7 +32,7 @@ pub struct RefitSnapshot {
     /// Adam's steps so far.
     pub adam_steps: u64,
     /// Adam's (first, second) moments per parameter tensor, each layer's weight then bias.
-    pub adam_moments: Vec<(Vec<f32>, Vec<f32>)>,
+    pub adam_moments: Vec<Moments>,
     /// The Manifold stream after `epochs` epochs.
     pub rng: ChaCha8Rng,
     /// The training rows in their order after the last shuffle.
@@ -217,18 +218,7 @@ mod tests {
         let plain = train(&ae, &rows, &config, &mut plain_rng);
         let kept = KeepAll::default();
         let mut rng = start.clone();
-        let watched = train_resumable(
-            &ae,
-            &rows,
-            &config,
-            &mut rng,
-            &mut |_| ControlFlow::Continue(()),
-            Some(Resume {
-                inputs: shape.inputs,
-                from: None,
-                keeper: &kept,
-            }),
-        );
+        let watched = train_quietly(&ae, &rows, &config, &mut rng, shape.inputs, None, &kept);
         let expected = bits(&plain, &plain_rng);
         assert_eq!(
             bits(&watched, &rng),
@@ -304,18 +294,7 @@ mod tests {
         let inputs = refit_inputs(&ae, &rows, &config, &start);
         let kept = KeepAll::default();
         let mut rng = start.clone();
-        let uninterrupted = train_resumable(
-            &ae,
-            &rows,
-            &config,
-            &mut rng,
-            &mut |_| ControlFlow::Continue(()),
-            Some(Resume {
-                inputs,
-                from: None,
-                keeper: &kept,
-            }),
-        );
+        let uninterrupted = train_quietly(&ae, &rows, &config, &mut rng, inputs, None, &kept);
         let expected = bits(&uninterrupted, &rng);
         let good = kept.0.borrow()[3].clone();
         let mut short_rows = good.clone();
@@ -326,20 +305,46 @@ mod tests {
         no_steps.adam_steps = 0;
         for bad in [short_rows, short_moment, no_steps] {
             let mut rng = start.clone();
-            let again = train_resumable(
+            let again = train_quietly(
                 &ae,
                 &rows,
                 &config,
                 &mut rng,
-                &mut |_| ControlFlow::Continue(()),
-                Some(Resume {
-                    inputs,
-                    from: Some(bad),
-                    keeper: &KeepAll::default(),
-                }),
+                inputs,
+                Some(bad),
+                &KeepAll::default(),
             );
             assert_eq!(bits(&again, &rng), expected);
         }
+    }
+
+    /// [`train_resumable`] with nobody listening to its epochs.
+    fn train_quietly(
+        ae: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &mut ChaCha8Rng,
+        inputs: u64,
+        from: Option<RefitSnapshot>,
+        keeper: &KeepAll,
+    ) -> (Autoencoder, TrainReport) {
+        let resume = Resume {
+            inputs,
+            from,
+            keeper,
+        };
+        train_resumable(
+            ae,
+            rows,
+            config,
+            rng,
+            &mut |_| ControlFlow::Continue(()),
+            Some(resume),
+        )
+    }
+
+    fn shorten<T>(values: &mut Vec<T>) {
+        values.pop();
     }
 
     #[test]
@@ -353,18 +358,7 @@ mod tests {
             ..config
         };
         let mut rng = start.clone();
-        train_resumable(
-            &ae,
-            &rows,
-            &short,
-            &mut rng,
-            &mut |_| ControlFlow::Continue(()),
-            Some(Resume {
-                inputs: shape.inputs,
-                from: None,
-                keeper: &kept,
-            }),
-        );
+        train_quietly(&ae, &rows, &short, &mut rng, shape.inputs, None, &kept);
         let good = snapshot_to_wire(&kept.0.borrow()[1]);
         assert!(snapshot_from_wire(&good, &shape).is_ok());
 
@@ -382,52 +376,20 @@ mod tests {
         assert!(refused(&|m| m.train_rows[0] = 80, &shape).contains("`train_rows` holds 80"));
         assert!(refused(&|m| m.test_rows[0] = m.train_rows[0], &shape).contains("repeats row"));
         assert!(
-            refused(
-                &|m| {
-                    m.train_rows.pop();
-                },
-                &shape
-            )
-            .contains("training set has 80 rows")
+            refused(&|m| shorten(&mut m.train_rows), &shape).contains("training set has 80 rows")
         );
         assert!(
-            refused(
-                &|m| {
-                    m.adam_first_moments[3].pop();
-                },
-                &shape
-            )
-            .contains("`adam_first_moments[3]`")
+            refused(&|m| shorten(&mut m.adam_first_moments[3]), &shape)
+                .contains("`adam_first_moments[3]`")
         );
         assert!(
-            refused(
-                &|m| {
-                    m.adam_second_moments.pop();
-                },
-                &shape
-            )
-            .contains("Adam moment tensors")
+            refused(&|m| shorten(&mut m.adam_second_moments), &shape)
+                .contains("Adam moment tensors")
         );
         assert!(refused(&|m| m.adam_steps = 0, &shape).contains("no `adam_steps`"));
         assert!(refused(&|m| m.epochs = 31, &shape).contains("at most 30"));
-        assert!(
-            refused(
-                &|m| {
-                    m.train_curve.pop();
-                },
-                &shape
-            )
-            .contains("curves")
-        );
-        assert!(
-            refused(
-                &|m| {
-                    m.test_curve.clear();
-                },
-                &shape
-            )
-            .contains("disagree")
-        );
+        assert!(refused(&|m| shorten(&mut m.train_curve), &shape).contains("curves"));
+        assert!(refused(&|m| m.test_curve.clear(), &shape).contains("disagree"));
         assert!(refused(&|m| m.autoencoder[1].outputs = 4, &shape).contains("encoder latent"));
         assert!(refused(&|m| m.rng = None, &shape).contains("stream is missing"));
     }

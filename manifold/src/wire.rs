@@ -7,6 +7,7 @@ use bytes::Bytes;
 use poms_proto::{pack_f32, unpack_f32, v1};
 use rand::SeedableRng;
 
+use crate::adam::Moments;
 use crate::autoencoder::{Autoencoder, Dense};
 use crate::rng::ChaCha8Rng;
 use crate::snapshot::RefitSnapshot;
@@ -259,7 +260,7 @@ impl RefitRequest {
         let autoencoder = autoencoder_of_its_own_sizes(&job.autoencoder)?;
         let width = autoencoder.enc_hidden.inputs;
         let values = job.rows.len() / 4;
-        if job.rows.len() % (4 * width) != 0 {
+        if !job.rows.len().is_multiple_of(4 * width) {
             return Err(invalid(format!(
                 "refit `rows` is {} bytes, not a whole number of {width}-parameter rows",
                 job.rows.len()
@@ -289,6 +290,20 @@ impl RefitRequest {
             rng: rng_from_wire(job.rng.as_ref(), "refit")?,
         })
     }
+}
+
+/// Checks that `train` holds one loss per epoch and `test` one too or none (nothing held
+/// out); `whose` begins the error ("the", "the snapshot's").
+fn check_curves(epochs: u64, train: &[f64], test: &[f64], whose: &str) -> Result<(), WireError> {
+    let epochs = usize::try_from(epochs).unwrap_or(usize::MAX);
+    if train.len() != epochs || (!test.is_empty() && test.len() != epochs) {
+        return Err(invalid(format!(
+            "{whose} curves have {} and {} values for {epochs} epochs",
+            train.len(),
+            test.len()
+        )));
+    }
+    Ok(())
 }
 
 /// A trained refit, as a worker answers it.
@@ -339,16 +354,7 @@ pub fn refit_outcome(
             done.epochs, config.max_epochs
         )));
     }
-    let epochs = done.epochs as usize;
-    if done.train_curve.len() != epochs
-        || (!done.test_curve.is_empty() && done.test_curve.len() != epochs)
-    {
-        return Err(invalid(format!(
-            "the curves have {} and {} values for {epochs} epochs",
-            done.train_curve.len(),
-            done.test_curve.len()
-        )));
-    }
+    check_curves(done.epochs, &done.train_curve, &done.test_curve, "the")?;
     let report = TrainReport {
         epochs: done.epochs,
         test_loss: done
@@ -448,16 +454,13 @@ pub fn snapshot_from_wire(
             message.epochs, shape.max_epochs
         )));
     }
+    check_curves(
+        message.epochs,
+        &message.train_curve,
+        &message.test_curve,
+        "the snapshot's",
+    )?;
     let epochs = message.epochs as usize;
-    if message.train_curve.len() != epochs
-        || (!message.test_curve.is_empty() && message.test_curve.len() != epochs)
-    {
-        return Err(invalid(format!(
-            "the snapshot's curves have {} and {} values for {epochs} epochs",
-            message.train_curve.len(),
-            message.test_curve.len()
-        )));
-    }
     let rng = rng_from_wire(message.rng.as_ref(), "snapshot")?;
     if !(message.seconds.is_finite() && message.seconds >= 0.0) {
         return Err(invalid(format!(
@@ -498,7 +501,7 @@ pub fn snapshot_from_wire(
 fn snapshot_moments(
     message: &v1::RefitSnapshot,
     layers: &[Dense; 4],
-) -> Result<Vec<(Vec<f32>, Vec<f32>)>, WireError> {
+) -> Result<Vec<Moments>, WireError> {
     let (first, second) = (&message.adam_first_moments, &message.adam_second_moments);
     if message.adam_steps == 0 {
         if first.is_empty() && second.is_empty() {

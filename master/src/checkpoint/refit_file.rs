@@ -127,10 +127,14 @@ impl RefitKeeper for RefitFile {
 
     fn keep(&self, snapshot: &RefitSnapshot) {
         let bytes = snapshot_to_wire(snapshot).encode_to_vec();
-        if let Err(error) = super::write_atomically(&self.dir, REFIT_FILE, &bytes) {
-            if !self.warned.swap(true, Ordering::Relaxed) {
-                tracing::warn!(%error, "could not keep a snapshot of the refit; a run resumed during it will train it from its start");
-            }
+        if let Err(error) = super::write_atomically(&self.dir, REFIT_FILE, &bytes)
+            && !self.warned.swap(true, Ordering::Relaxed)
+        {
+            tracing::warn!(
+                %error,
+                "could not keep a snapshot of the refit; a run resumed during it will train it \
+                 from its start"
+            );
         }
     }
 }
