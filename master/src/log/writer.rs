@@ -196,6 +196,16 @@ impl LogWriter {
         evaluations: &[Evaluation],
         outcomes: &[Insertion],
     ) -> Result<(), LogError> {
+        // A refit resumed from its snapshot brings training done before the interruption:
+        // kept work, so the active time counts it (else its share could pass 100%).
+        let earlier = record
+            .refit
+            .as_ref()
+            .and_then(|r| r.detail.as_ref())
+            .and_then(|d| Duration::try_from_secs_f64(d.earlier_seconds).ok());
+        if let Some(opened) = earlier.and_then(|e| self.opened.checked_sub(e)) {
+            self.opened = opened;
+        }
         let now = Instant::now();
         let times = IterationTimes {
             time_ns: now_ns(),

@@ -266,6 +266,7 @@ impl LearnedManifold {
             test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
             weights: trained.flat_weights(),
             seconds: earlier_seconds + started.elapsed().as_secs_f64(),
+            earlier_seconds,
         };
         self.ae = Some(trained);
         RefitReport {

@@ -150,6 +150,9 @@ pub struct RefitDetail {
     /// Wall-clock seconds the refit took (a resumed one: in every process that trained
     /// it). Not part of the run's bits.
     pub seconds: f64,
+    /// Of `seconds`, those of earlier processes (a refit resumed from its snapshot): work
+    /// kept across the interruption, which the log's active time then counts too.
+    pub earlier_seconds: f64,
 }
 
 impl PartialEq for RefitDetail {

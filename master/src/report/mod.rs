@@ -17,7 +17,9 @@
 //! - `report.md`: per env, the final coverage (median, quartiles) per algorithm with the
 //!   number of seeds and the budget reached, and one-sided Mann-Whitney U p-values of every
 //!   other algorithm against `mape-iso` (alternative: its final coverage is greater); latent
-//!   methods are marked. See [`mann_whitney`].
+//!   methods are marked. See [`mann_whitney`]. Below it, for runs that kept their
+//!   `log.mcap`, each run's active wall time and the share of it its refits took
+//!   ([`timing`]).
 //!
 //! Quantiles are numpy's default (linear interpolation between order statistics).
 
@@ -25,6 +27,7 @@ pub mod mann_whitney;
 pub mod plots;
 pub mod runs;
 pub mod stats;
+pub mod timing;
 pub mod trajectory;
 
 use std::collections::BTreeMap;
@@ -174,6 +177,7 @@ pub fn build_report(
         }
         let algos = order_algorithms(algos);
         write_env_table(&mut markdown, env, &algos, &mut summary);
+        write_timing_table(&mut markdown, &algos, &mut summary)?;
 
         let curves: Vec<AlgoCurves> = algos
             .iter()
@@ -319,6 +323,59 @@ fn write_env_table(
         }
     }
     markdown.push('\n');
+}
+
+/// Per run with a log: its active wall time, its refits' time and share, its epochs.
+fn write_timing_table(
+    markdown: &mut String,
+    algos: &[(String, Vec<Run>)],
+    summary: &mut ReportSummary,
+) -> Result<(), ReportError> {
+    let mut rows = Vec::new();
+    for (algo, list) in algos {
+        for run in list {
+            if let Some(timing) = timing::read_timing(&run.dir)? {
+                if timing.partial {
+                    summary.notes.push(format!(
+                        "{}: its log ends early; its times are up to that point",
+                        run.dir.display()
+                    ));
+                }
+                rows.push((algo, run.seed, timing));
+            }
+        }
+    }
+    if rows.is_empty() {
+        return Ok(());
+    }
+    markdown.push_str(
+        "Wall time (active: a resumed run's time stopped is not counted) and the refits' \
+         share of it, from each run's `log.mcap`:\n\n",
+    );
+    markdown.push_str(
+        "| algorithm | seed | wall (min) | refits | epochs | refit time (min) | share |\n",
+    );
+    markdown.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
+    for (algo, seed, t) in rows {
+        let (refit_minutes, share) = match t.refit_share() {
+            Some(share) => (
+                format!("{:.1}", t.refit_seconds / 60.0),
+                format!("{:.1}%", 100.0 * share),
+            ),
+            None if t.refits == 0 => ("—".to_owned(), "—".to_owned()),
+            // Logged by a build that did not time its refits.
+            None => ("not logged".to_owned(), "—".to_owned()),
+        };
+        let _ = writeln!(
+            markdown,
+            "| {algo} | {seed} | {:.1} | {} | {} | {refit_minutes} | {share} |",
+            t.wall_seconds / 60.0,
+            t.refits,
+            t.epochs
+        );
+    }
+    markdown.push('\n');
+    Ok(())
 }
 
 /// Picks the two axes of the projection: the requested names when the env has both, else
