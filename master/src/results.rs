@@ -64,6 +64,9 @@ pub enum ResultsError {
     /// The folder's spec would hold more memory than the master may use.
     #[error(transparent)]
     TooCostly(#[from] CostError),
+    /// The refit snapshot interval in the environment is not a number of seconds.
+    #[error(transparent)]
+    RefitInterval(#[from] refit_file::IntervalError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ResultsError + '_ {

@@ -36,13 +36,21 @@ pub const DEFAULT_INTERVAL_SECS: u64 = 60;
 /// Most seconds [`INTERVAL_VARIABLE`] may ask for (a day).
 const MAX_INTERVAL_SECS: u64 = 86_400;
 
+/// [`INTERVAL_VARIABLE`] holds something other than whole seconds in range.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{INTERVAL_VARIABLE} is {0:?}: give whole seconds from 0 (after every epoch) to \
+     {MAX_INTERVAL_SECS}"
+)]
+pub struct IntervalError(String);
+
 /// How long a refit trains between snapshots: [`INTERVAL_VARIABLE`] in whole seconds
 /// (0: after every epoch), else [`DEFAULT_INTERVAL_SECS`].
-pub fn interval() -> Result<Duration, CheckpointError> {
+pub fn interval() -> Result<Duration, IntervalError> {
     interval_from(std::env::var_os(INTERVAL_VARIABLE).as_deref())
 }
 
-fn interval_from(value: Option<&std::ffi::OsStr>) -> Result<Duration, CheckpointError> {
+fn interval_from(value: Option<&std::ffi::OsStr>) -> Result<Duration, IntervalError> {
     let Some(value) = value else {
         return Ok(Duration::from_secs(DEFAULT_INTERVAL_SECS));
     };
@@ -51,12 +59,7 @@ fn interval_from(value: Option<&std::ffi::OsStr>) -> Result<Duration, Checkpoint
         .and_then(|text| text.trim().parse::<u64>().ok())
         .filter(|secs| *secs <= MAX_INTERVAL_SECS)
         .map(Duration::from_secs)
-        .ok_or_else(|| {
-            CheckpointError::Invalid(format!(
-                "{INTERVAL_VARIABLE} is {value:?}: give whole seconds from 0 (after every \
-                 epoch) to {MAX_INTERVAL_SECS}"
-            ))
-        })
+        .ok_or_else(|| IntervalError(value.to_string_lossy().into_owned()))
 }
 
 /// Path of the refit snapshot in results folder `dir`.

@@ -66,8 +66,16 @@ enum Command {
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     init_logging(cli.log_format);
-    // Checked before any work starts rather than at the first experiment's first refit.
-    if let Err(error) = poms_master::checkpoint::refit_file::interval() {
+    // The commands that run experiments check it before any work starts rather than at
+    // the first experiment's first refit.
+    let runs_experiments = matches!(
+        cli.command,
+        Command::Run(_) | Command::Serve(_) | Command::Sweep(_)
+    );
+    if let (true, Err(error)) = (
+        runs_experiments,
+        poms_master::checkpoint::refit_file::interval(),
+    ) {
         eprintln!("error: {error}");
         return std::process::ExitCode::FAILURE;
     }

@@ -237,6 +237,7 @@ impl LearnedManifold {
             .as_ref()
             .and_then(|(_, _, from)| from.as_ref())
             .map_or(0.0, |snapshot| snapshot.seconds);
+        // A refit with a snapshot continues here; one without is offered to the trainer.
         let elsewhere = match (&kept, &self.trainer) {
             (Some((_, _, Some(_))), _) | (_, None) => None,
             (_, Some(trainer)) => trainer.train(&current, data, &config, rng, &mut on_epoch),
