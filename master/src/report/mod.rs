@@ -352,14 +352,12 @@ fn write_timing_table(
         "Wall time (active: a resumed run's time stopped is not counted) and the refits' \
          share of it, from each run's `log.mcap`:\n\n",
     );
-    markdown.push_str(
-        "| algorithm | seed | wall (min) | refits | epochs | refit time (min) | share |\n",
-    );
+    markdown.push_str("| algorithm | seed | wall | refits | epochs | refit time | share |\n");
     markdown.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
     for (algo, seed, t) in rows {
-        let (refit_minutes, share) = match t.refit_share() {
+        let (refit_time, share) = match t.refit_share() {
             Some(share) => (
-                format!("{:.1}", t.refit_seconds / 60.0),
+                timing::duration(t.refit_seconds),
                 format!("{:.1}%", 100.0 * share),
             ),
             None if t.refits == 0 => ("—".to_owned(), "—".to_owned()),
@@ -368,8 +366,8 @@ fn write_timing_table(
         };
         let _ = writeln!(
             markdown,
-            "| {algo} | {seed} | {:.1} | {} | {} | {refit_minutes} | {share} |",
-            t.wall_seconds / 60.0,
+            "| {algo} | {seed} | {} | {} | {} | {refit_time} | {share} |",
+            timing::duration(t.wall_seconds),
             t.refits,
             t.epochs
         );

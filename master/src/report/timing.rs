@@ -36,6 +36,17 @@ impl RunTiming {
     }
 }
 
+/// `seconds` in the unit that reads best: `42.0 s`, `12.5 min`, `3.20 h`.
+pub fn duration(seconds: f64) -> String {
+    if seconds < 60.0 {
+        format!("{seconds:.1} s")
+    } else if seconds < 3600.0 {
+        format!("{:.1} min", seconds / 60.0)
+    } else {
+        format!("{:.2} h", seconds / 3600.0)
+    }
+}
+
 /// The timing of the run in `dir`, `None` when it has no log.
 pub fn read_timing(dir: &Path) -> Result<Option<RunTiming>, ReportError> {
     let path = dir.join(LOG_FILE);
@@ -72,6 +83,13 @@ mod tests {
     use crate::config::{Algo, ExperimentSpec};
     use crate::driver::Experiment;
     use crate::evaluator::LocalPool;
+
+    #[test]
+    fn durations_read_in_seconds_minutes_or_hours() {
+        assert_eq!(duration(6.71), "6.7 s");
+        assert_eq!(duration(754.0), "12.6 min");
+        assert_eq!(duration(7560.0), "2.10 h");
+    }
 
     #[test]
     fn a_run_s_log_gives_its_wall_time_and_every_refit_s_time_and_epochs() {
