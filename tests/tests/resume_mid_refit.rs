@@ -83,7 +83,7 @@ fn a_run_killed_during_a_refit_continues_the_refit_and_ends_as_the_uninterrupted
     // training before the kill too; timings are not asserted).
     let stdout = String::from_utf8_lossy(&resumed.stdout);
     assert!(
-        stdout.contains("refit for loop 1: 1500 epochs in "),
+        stdout.contains("refit for loop 1 on ") && stdout.contains(" policies: 1500 epochs in "),
         "{stdout}"
     );
     assert_same_results(&reference, &interrupted);

@@ -78,7 +78,10 @@ impl Observer for Progress {
     ) -> Result<(), ObserverError> {
         if let Some(refit) = &record.refit {
             // A refit can take most of a run's time: say what each one cost.
-            let seconds = refit.detail.as_ref().map_or(0.0, |d| d.seconds);
+            let (seconds, rows) = refit
+                .detail
+                .as_ref()
+                .map_or((0.0, 0), |d| (d.seconds, d.rows));
             let what = if refit.epochs == 0 {
                 "fitted".to_owned()
             } else {
@@ -86,7 +89,7 @@ impl Observer for Progress {
             };
             self.bar.suspend(|| {
                 println!(
-                    "refit for loop {}: {what} in {seconds:.1} s, test loss {:.2}",
+                    "refit for loop {} on {rows} policies: {what} in {seconds:.1} s, test loss {:.2}",
                     record.loop_index, refit.test_loss
                 );
             });

@@ -545,6 +545,7 @@ pub fn refit_record(loop_index: u64, report: &RefitReport) -> v1::ManifoldRefit 
         test_loss_curve: pack(detail.map(|d| &d.test_curve)),
         weights: pack(detail.map(|d| &d.weights)),
         seconds: detail.map_or(0.0, |d| d.seconds),
+        rows: detail.map_or(0, |d| d.rows as u64),
     }
 }
 

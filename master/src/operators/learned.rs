@@ -266,6 +266,7 @@ impl LearnedManifold {
             train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
             test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
             weights: trained.flat_weights(),
+            rows: data.len(),
             seconds: earlier_seconds + started.elapsed().as_secs_f64(),
             earlier_seconds,
         };
@@ -292,6 +293,7 @@ impl LearnedManifold {
             epochs: 0,
             detail: Some(Arc::new(RefitDetail {
                 weights,
+                rows: data.len(),
                 seconds: started.elapsed().as_secs_f64(),
                 ..RefitDetail::default()
             })),

@@ -147,6 +147,8 @@ pub struct RefitDetail {
     /// layer's weights `[in, out]` then biases, encoder first; PCA: the mean, then the
     /// P × M basis row-major, as f32).
     pub weights: Vec<f32>,
+    /// Policies in the training set.
+    pub rows: usize,
     /// Wall-clock seconds the refit took (a resumed one: in every process that trained
     /// it). Not part of the run's bits.
     pub seconds: f64,
@@ -160,6 +162,7 @@ impl PartialEq for RefitDetail {
         self.train_curve == other.train_curve
             && self.test_curve == other.test_curve
             && self.weights == other.weights
+            && self.rows == other.rows
     }
 }
 

@@ -352,8 +352,10 @@ fn write_timing_table(
         "Wall time (active: a resumed run's time stopped is not counted) and the refits' \
          share of it, from each run's `log.mcap`:\n\n",
     );
-    markdown.push_str("| algorithm | seed | wall | refits | epochs | refit time | share |\n");
-    markdown.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
+    markdown.push_str(
+        "| algorithm | seed | wall | refits | epochs | refit time | share | last refit's rows |\n",
+    );
+    markdown.push_str("|---|---:|---:|---:|---:|---:|---:|---:|\n");
     for (algo, seed, t) in rows {
         let (refit_time, share) = match t.refit_share() {
             Some(share) => (
@@ -364,9 +366,14 @@ fn write_timing_table(
             // Logged by a build that did not time its refits.
             None => ("not logged".to_owned(), "—".to_owned()),
         };
+        let rows = match (t.refits, t.last_rows) {
+            (0, _) => "—".to_owned(),
+            (_, 0) => "not logged".to_owned(),
+            (_, rows) => rows.to_string(),
+        };
         let _ = writeln!(
             markdown,
-            "| {algo} | {seed} | {} | {} | {} | {refit_time} | {share} |",
+            "| {algo} | {seed} | {} | {} | {} | {refit_time} | {share} | {rows} |",
             timing::duration(t.wall_seconds),
             t.refits,
             t.epochs

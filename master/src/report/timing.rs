@@ -23,6 +23,8 @@ pub struct RunTiming {
     pub timed_refits: usize,
     /// Training epochs over all refits.
     pub epochs: u64,
+    /// Policies the last refit trained on (0 when not logged): what its cost grew with.
+    pub last_rows: u64,
     /// Whether the log ended early (damaged or cut short): figures up to that point.
     pub partial: bool,
 }
@@ -60,6 +62,7 @@ pub fn read_timing(dir: &Path) -> Result<Option<RunTiming>, ReportError> {
             LogMessage::Refit(refit) => {
                 timing.refits += 1;
                 timing.epochs += refit.epochs;
+                timing.last_rows = refit.rows;
                 if refit.seconds > 0.0 && refit.seconds.is_finite() {
                     timing.timed_refits += 1;
                     timing.refit_seconds += refit.seconds;
@@ -113,6 +116,16 @@ mod tests {
             (3, 3, epochs)
         );
         assert!(!timing.partial);
+        let final_filled: u64 = coverage
+            .lines()
+            .last()
+            .and_then(|line| line.split(',').nth(3)?.parse().ok())
+            .expect("filled");
+        assert!(
+            (1..=final_filled).contains(&timing.last_rows),
+            "{}",
+            timing.last_rows
+        );
         // The refits happen while the log is open: part of the wall time.
         let share = timing.refit_share().expect("every refit timed");
         assert!(share > 0.0 && share <= 1.0, "{share}");
