@@ -83,21 +83,21 @@ impl Schedule {
 
     /// The shortest wall time `slots` slots could take.
     pub fn bound_seconds(&self, slots: usize) -> f64 {
-        self.serial
-            + self
-                .rollouts
-                .iter()
-                .map(|times| clairvoyant_makespan(times, slots))
-                .sum::<f64>()
+        self.seconds_with(clairvoyant_makespan, slots)
     }
 
     /// The shortest wall time `slots` slots could take under online dispatch.
     pub fn online_bound_seconds(&self, slots: usize) -> f64 {
+        self.seconds_with(online_makespan, slots)
+    }
+
+    /// The serial work plus every batch's rollouts laid out on `slots` by `makespan`.
+    fn seconds_with(&self, makespan: fn(&[f64], usize) -> f64, slots: usize) -> f64 {
         self.serial
             + self
                 .rollouts
                 .iter()
-                .map(|times| online_makespan(times, slots))
+                .map(|times| makespan(times, slots))
                 .sum::<f64>()
     }
 
