@@ -18,13 +18,18 @@
 //!   number of seeds and the budget reached, and one-sided Mann-Whitney U p-values of every
 //!   other algorithm against `mape-iso` (alternative: its final coverage is greater); latent
 //!   methods are marked. See [`mann_whitney`]. Below it, for runs that kept their
-//!   `log.mcap`, each run's active wall time and the share of it its refits took
-//!   ([`timing`]).
+//!   `log.mcap` (or, without it, a `timing.csv`), each run's active wall time and the share
+//!   of it its refits took ([`timing`]).
+//! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
+//!   training rows, with the least-squares line that `report.md` quotes ([`refit_cost`]).
+//! - `timing.csv`: those times, one line per refit and one per run, in the format a run
+//!   folder kept without its log can hold them ([`timing::TIMING_FILE`]).
 //!
 //! Quantiles are numpy's default (linear interpolation between order statistics).
 
 pub mod mann_whitney;
 pub mod plots;
+pub mod refit_cost;
 pub mod runs;
 pub mod stats;
 pub mod timing;
@@ -37,7 +42,9 @@ use std::path::{Path, PathBuf};
 use poms_envs::DescriptorAxis;
 
 use self::plots::{AlgoCurves, HeatmapPanel};
+use self::refit_cost::CostPoint;
 use self::runs::Run;
+use self::timing::{RunKey, RunTiming};
 
 /// The baseline every other algorithm is tested against.
 pub const BASELINE: &str = "mape-iso";
@@ -171,13 +178,19 @@ pub fn build_report(
             .join(", "),
         mann_whitney::EXACT_MAX_SAMPLE,
     );
+    let mut timing_csv = format!("{}\n", timing::TIMING_HEADER);
     for (env, algos) in &mut by_env {
         for list in algos.values_mut() {
             list.sort_by_key(|r| r.seed);
         }
         let algos = order_algorithms(algos);
         write_env_table(&mut markdown, env, &algos, &mut summary);
-        write_timing_table(&mut markdown, &algos, &mut summary)?;
+        let timings = read_timings(&algos, &mut summary)?;
+        write_timing_table(&mut markdown, &timings);
+        for (run, timing) in &timings {
+            timing::write_timing_lines(&mut timing_csv, run_key(run), timing);
+        }
+        write_refit_cost(&mut markdown, out, env, &algos, &timings, &mut summary)?;
 
         let curves: Vec<AlgoCurves> = algos
             .iter()
@@ -221,6 +234,9 @@ pub fn build_report(
             let _ = writeln!(markdown, "- {note}");
         }
     }
+    let path = out.join(timing::TIMING_FILE);
+    std::fs::write(&path, timing_csv).map_err(|e| ReportError::io(&path, e))?;
+    summary.files.push(path);
     let path = out.join("report.md");
     std::fs::write(&path, markdown).map_err(|e| ReportError::io(&path, e))?;
     summary.files.push(path);
@@ -325,61 +341,131 @@ fn write_env_table(
     markdown.push('\n');
 }
 
-/// Per run with a log: its active wall time, its refits' time and share, its epochs.
-fn write_timing_table(
-    markdown: &mut String,
-    algos: &[(String, Vec<Run>)],
+fn run_key(run: &Run) -> RunKey<'_> {
+    RunKey {
+        env: &run.env,
+        algo: &run.algo,
+        seed: run.seed,
+    }
+}
+
+/// The timing of every run that has one (a log, or a kept `timing.csv`), in table order.
+fn read_timings<'a>(
+    algos: &'a [(String, Vec<Run>)],
     summary: &mut ReportSummary,
-) -> Result<(), ReportError> {
-    let mut rows = Vec::new();
-    for (algo, list) in algos {
-        for run in list {
-            if let Some(timing) = timing::read_timing(&run.dir)? {
-                if timing.partial {
-                    summary.notes.push(format!(
-                        "{}: its log ends early; its times are up to that point",
-                        run.dir.display()
-                    ));
-                }
-                rows.push((algo, run.seed, timing));
+) -> Result<Vec<(&'a Run, RunTiming)>, ReportError> {
+    let mut timings = Vec::new();
+    for run in algos.iter().flat_map(|(_, list)| list) {
+        if let Some(timing) = timing::read_timing(&run.dir, run_key(run))? {
+            if timing.partial {
+                summary.notes.push(format!(
+                    "{}: its log ends early; its times are up to that point",
+                    run.dir.display()
+                ));
             }
+            timings.push((run, timing));
         }
     }
-    if rows.is_empty() {
-        return Ok(());
+    Ok(timings)
+}
+
+/// Per run with a timing: its active wall time, its refits' time and share, its epochs.
+fn write_timing_table(markdown: &mut String, timings: &[(&Run, RunTiming)]) {
+    if timings.is_empty() {
+        return;
     }
     markdown.push_str(
         "Wall time (active: a resumed run's time stopped is not counted) and the refits' \
-         share of it, from each run's `log.mcap`:\n\n",
+         share of it, from each run's `log.mcap` (or its kept `timing.csv`):\n\n",
     );
     markdown.push_str(
         "| algorithm | seed | wall | refits | epochs | refit time | share | last refit's rows |\n",
     );
     markdown.push_str("|---|---:|---:|---:|---:|---:|---:|---:|\n");
-    for (algo, seed, t) in rows {
+    for (run, t) in timings {
         let (refit_time, share) = match t.refit_share() {
             Some(share) => (
-                timing::duration(t.refit_seconds),
+                timing::duration(t.refit_seconds()),
                 format!("{:.1}%", 100.0 * share),
             ),
-            None if t.refits == 0 => ("—".to_owned(), "—".to_owned()),
+            None if t.refits.is_empty() => ("—".to_owned(), "—".to_owned()),
             // Logged by a build that did not time its refits.
             None => ("not logged".to_owned(), "—".to_owned()),
         };
-        let rows = match (t.refits, t.last_rows) {
+        let rows = match (t.refits.len(), t.last_rows()) {
             (0, _) => "—".to_owned(),
             (_, 0) => "not logged".to_owned(),
             (_, rows) => rows.to_string(),
         };
         let _ = writeln!(
             markdown,
-            "| {algo} | {seed} | {} | {} | {} | {refit_time} | {share} | {rows} |",
+            "| {} | {} | {} | {} | {} | {refit_time} | {share} | {rows} |",
+            run.algo,
+            run.seed,
             timing::duration(t.wall_seconds),
-            t.refits,
-            t.epochs
+            t.refits.len(),
+            t.epochs()
         );
     }
     markdown.push('\n');
+}
+
+/// The refit-cost figure and its line, when some refit was timed.
+fn write_refit_cost(
+    markdown: &mut String,
+    out: &Path,
+    env: &str,
+    algos: &[(String, Vec<Run>)],
+    timings: &[(&Run, RunTiming)],
+    summary: &mut ReportSummary,
+) -> Result<(), ReportError> {
+    let points: Vec<CostPoint> = timings
+        .iter()
+        .flat_map(|(run, t)| t.refits.iter().filter_map(|r| CostPoint::of(&run.algo, r)))
+        .collect();
+    if points.is_empty() {
+        return Ok(());
+    }
+    let line = refit_cost::fit(&points);
+    let names: Vec<String> = algos.iter().map(|(a, _)| a.clone()).collect();
+    let stem = out.join(format!("refit-cost-{}", file_safe(env)));
+    plots::refit_cost_figure(
+        &stem,
+        &format!("{env}: what a refit costs"),
+        &names,
+        &points,
+        line.as_ref(),
+    )?;
+    summary.files.push(stem.with_extension("png"));
+    summary.files.push(stem.with_extension("svg"));
+    match line {
+        Some(line) => {
+            // The `paper` schedule's cap; batch size and held-out share do not change it.
+            let cap = crate::manifold::train::TrainConfig::paper(64, 0.3).max_epochs;
+            let _ = writeln!(
+                markdown,
+                "Refit cost: {:.2} ms + {:.1} µs per policy in the training set, per epoch \
+                 (least squares over {} refits of at least {} epochs, {}–{} policies; \
+                 wall-clock, so it is this machine's and its load's): a refit of the \
+                 `paper` schedule's most epochs, {cap}, on {} policies ≈ {}.\n",
+                1e3 * line.intercept,
+                1e6 * line.per_row,
+                line.refits,
+                refit_cost::MIN_EPOCHS,
+                line.rows_range.0,
+                line.rows_range.1,
+                line.rows_range.1,
+                timing::duration(cap as f64 * line.at(line.rows_range.1 as f64)),
+            );
+        }
+        None => markdown
+            .push_str("Refit cost: too few training-set sizes for a line (see the figure).\n\n"),
+    }
+    let _ = writeln!(
+        markdown,
+        "![refit cost {env}](refit-cost-{}.png)\n",
+        file_safe(env)
+    );
     Ok(())
 }
 

@@ -8,6 +8,8 @@
 //! - [`heatmap_figure`]: one panel per algorithm (one seed each) of the archive projected on
 //!   two grid axes; colour = number of filled cells along the collapsed axes, empty cells
 //!   light grey, shared colour scale with a colour bar (the paper's Figure 4).
+//! - [`refit_cost_figure`]: every timed refit's milliseconds per epoch against its training
+//!   rows, one colour per algorithm, and the least-squares line through them.
 //!
 //! Text is drawn with DejaVu Sans from the `dejavu` crate through plotters' pure-Rust
 //! `ab_glyph` path (no fontconfig); colours are the Okabe–Ito palette, and the heatmap
@@ -23,12 +25,15 @@ use plotters::style::colors::colormaps::ViridisRGB;
 use poms_envs::DescriptorAxis;
 
 use super::ReportError;
+use super::refit_cost::{CostLine, CostPoint};
 use super::stats::BandPoint;
 
 /// Pixel size of the coverage figure with the mixing-ratio panel.
 pub const COVERAGE_SIZE: (u32, u32) = (960, 820);
 /// Pixel size of the coverage figure without latent methods.
 pub const COVERAGE_SIZE_SINGLE: (u32, u32) = (960, 540);
+/// Pixel size of the refit-cost figure.
+pub const REFIT_COST_SIZE: (u32, u32) = (860, 560);
 /// Pixel size of one heatmap panel (the figure adds a colour bar column).
 pub const HEATMAP_PANEL: (u32, u32) = (380, 400);
 /// Width of the heatmap figure's colour-bar column.
@@ -177,6 +182,36 @@ pub fn heatmap_figure(
     .map_err(plot_err)
 }
 
+/// Writes the refit-cost figure to `stem.png` and `stem.svg`: `points` coloured by
+/// algorithm in the order of `algos`, and `line` when there is one.
+pub fn refit_cost_figure(
+    stem: &Path,
+    title: &str,
+    algos: &[String],
+    points: &[CostPoint],
+    line: Option<&CostLine>,
+) -> Result<(), ReportError> {
+    register_font()?;
+    let png = stem.with_extension("png");
+    draw_refit_cost(
+        BitMapBackend::new(&png, REFIT_COST_SIZE).into_drawing_area(),
+        title,
+        algos,
+        points,
+        line,
+    )
+    .map_err(plot_err)?;
+    let svg = stem.with_extension("svg");
+    draw_refit_cost(
+        SVGBackend::new(&svg, REFIT_COST_SIZE).into_drawing_area(),
+        title,
+        algos,
+        points,
+        line,
+    )
+    .map_err(plot_err)
+}
+
 /// Pixel size of a heatmap figure with `panels` panels.
 pub fn heatmap_size(panels: usize) -> (u32, u32) {
     let columns = panels.clamp(1, HEATMAP_COLUMNS);
@@ -317,6 +352,83 @@ fn draw_coverage<DB: DrawingBackend>(
             .border_style(BLACK.mix(0.4))
             .draw()?;
     }
+    root.present()
+}
+
+fn draw_refit_cost<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    algos: &[String],
+    points: &[CostPoint],
+    line: Option<&CostLine>,
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let inner = root.titled(title, (FONT, 24))?;
+    let x_max = points.iter().map(|p| p.rows as f64).fold(1.0, f64::max) * 1.05;
+    let y_max = points
+        .iter()
+        .map(|p| 1e3 * p.seconds_per_epoch)
+        .fold(1e-3, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&inner)
+        .margin(14)
+        .margin_right(28)
+        .x_label_area_size(52)
+        .y_label_area_size(72)
+        .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("policies in the training set")
+        .y_desc("ms per epoch")
+        .x_label_formatter(&|x| compact(*x))
+        .label_style((FONT, 17))
+        .axis_desc_style((FONT, 19))
+        .light_line_style(WHITE.mix(0.0))
+        .bold_line_style(BLACK.mix(0.12))
+        .draw()?;
+    for (index, algo) in algos.iter().enumerate() {
+        let colour = colour_of(algo, index);
+        let mine: Vec<(f64, f64)> = points
+            .iter()
+            .filter(|p| &p.algo == algo)
+            .map(|p| (p.rows as f64, 1e3 * p.seconds_per_epoch))
+            .collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let count = mine.len();
+        chart
+            .draw_series(
+                mine.into_iter()
+                    .map(move |xy| Circle::new(xy, 5, colour.mix(0.85).filled())),
+            )?
+            .label(format!("{algo} ({count} refits)"))
+            .legend(move |(x, y)| Circle::new((x + 12, y), 5, colour.filled()));
+    }
+    if let Some(line) = line {
+        let ends = [0.0, x_max].map(|x| (x, 1e3 * line.at(x)));
+        chart
+            .draw_series(DashedLineSeries::new(
+                ends,
+                8,
+                6,
+                BLACK.mix(0.6).stroke_width(2),
+            ))?
+            .label(format!(
+                "{:.2} ms + {:.1} µs per policy",
+                1e3 * line.intercept,
+                1e6 * line.per_row
+            ))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], BLACK.mix(0.6)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .margin(12)
+        .label_font((FONT, 17))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK.mix(0.4))
+        .draw()?;
     root.present()
 }
 

@@ -159,6 +159,95 @@ fn renders_every_figure_and_the_table_from_synthetic_runs() {
 }
 
 #[test]
+fn kept_timings_give_the_timing_table_the_refit_cost_line_and_timing_csv() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let runs = dir.path().join("runs");
+    // Two seeds whose refits cost exactly 5 ms + 40 µs per policy per epoch, and a run
+    // without timings.
+    for seed in 1..=2u64 {
+        synthetic_run(&runs, "poms", seed, 0.4, true);
+        let key = timing::RunKey {
+            env: "striker2d",
+            algo: "poms",
+            seed,
+        };
+        let refits: Vec<timing::RefitTime> =
+            [(1u64, 100u64 * seed, 400u64), (2, 700 * seed, 20_000)]
+                .iter()
+                .map(|&(loop_index, rows, epochs)| timing::RefitTime {
+                    loop_index,
+                    rows,
+                    epochs,
+                    seconds: epochs as f64 * (0.005 + 40e-6 * rows as f64),
+                })
+                .collect();
+        let kept = timing::RunTiming {
+            wall_seconds: 3600.0,
+            refits,
+            partial: false,
+        };
+        let mut text = format!("{}\n", timing::TIMING_HEADER);
+        timing::write_timing_lines(&mut text, key, &kept);
+        let folder = runs.join(format!("striker2d-poms-seed{seed}"));
+        std::fs::write(folder.join(timing::TIMING_FILE), text).expect("kept");
+    }
+    synthetic_run(&runs, "mape-iso", 1, 0.3, false);
+    let out = dir.path().join("report");
+    let summary = build_report(&[runs], &out, &ReportOptions::default()).expect("report");
+    assert_eq!(summary.runs, 3);
+    let figure = out.join("refit-cost-striker2d.png");
+    assert_eq!(png_size(&figure), plots::REFIT_COST_SIZE);
+    check_svg(
+        &out.join("refit-cost-striker2d.svg"),
+        plots::REFIT_COST_SIZE,
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("Refit cost: 5.00 ms + 40.0 µs per policy"),
+        "{md}"
+    );
+    assert!(
+        md.contains("over 4 refits of at least 10 epochs, 100–1400 policies"),
+        "{md}"
+    );
+    // 20,000 × (5 ms + 40 µs × 1400) = 1,220 s.
+    assert!(md.contains("on 1400 policies ≈ 20.3 min"), "{md}");
+    // Seed 2: 400 × 0.013 + 20,000 × 0.061 = 1,225.2 s of 3,600.
+    let row = md
+        .lines()
+        .find(|l| l.starts_with("| poms | 2 |"))
+        .expect("timing row");
+    assert_eq!(
+        row,
+        "| poms | 2 | 1.00 h | 2 | 20400 | 20.4 min | 34.0% | 1400 |"
+    );
+    assert!(
+        // Only its coverage row: no timing row for a run without timings.
+        md.lines()
+            .filter(|l| l.starts_with("| mape-iso | 1 | "))
+            .count()
+            == 1,
+        "{md}"
+    );
+    // The report's own timing.csv holds both runs and reads back as a kept file.
+    let csv = std::fs::read_to_string(out.join(timing::TIMING_FILE)).expect("timing.csv");
+    assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
+    let copy = dir.path().join("copy");
+    std::fs::create_dir_all(&copy).expect("dir");
+    std::fs::write(copy.join(timing::TIMING_FILE), &csv).expect("copy");
+    let key = timing::RunKey {
+        env: "striker2d",
+        algo: "poms",
+        seed: 2,
+    };
+    let back = timing::read_timing(&copy, key)
+        .expect("reads")
+        .expect("has seed 2");
+    assert_eq!(back.last_rows(), 1400);
+    assert_eq!(back.wall_seconds, 3600.0);
+}
+
+#[test]
 fn figures_without_latent_methods_or_baseline_still_render() {
     let dir = tempfile::tempdir().expect("temp dir");
     let runs = dir.path().join("runs");
