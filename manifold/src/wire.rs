@@ -236,8 +236,14 @@ pub fn refit_job(
         rows: Bytes::from(packed_rows),
         schedule: Some(schedule_to_wire(config)),
         rng: Some(rng_to_wire(rng)),
+        resume_from: None,
+        snapshot_every_seconds: None,
     }
 }
+
+/// Longest interval between two snapshots a job may ask for (a day): past it, a worker
+/// would keep nothing worth the name.
+pub const MAX_SNAPSHOT_EVERY_SECONDS: f64 = 86_400.0;
 
 /// A refit job, checked and unpacked: what [`crate::train::train_watched`] takes.
 #[derive(Debug)]
@@ -252,9 +258,19 @@ pub struct RefitRequest {
     pub config: TrainConfig,
     /// The Manifold stream where the refit starts.
     pub rng: ChaCha8Rng,
+    /// Where an earlier attempt stopped, unchecked: [`RefitRequest::snapshot_shape`] is
+    /// what it must fit ([`snapshot_from_wire`]).
+    pub resume_from: Option<v1::RefitSnapshot>,
+    /// How often to send snapshots back; `None`: never.
+    pub snapshot_every: Option<std::time::Duration>,
 }
 
 impl RefitRequest {
+    /// What a snapshot of this refit must look like.
+    pub fn snapshot_shape(&self) -> SnapshotShape {
+        SnapshotShape::of_refit(&self.autoencoder, &self.rows, &self.config, &self.rng)
+    }
+
     /// Checks and unpacks `job`.
     pub fn from_wire(job: &v1::RefitJob) -> Result<Self, WireError> {
         let autoencoder = autoencoder_of_its_own_sizes(&job.autoencoder)?;
@@ -282,12 +298,25 @@ impl RefitRequest {
         if rows.iter().flatten().any(|v| !v.is_finite()) {
             return Err(invalid("refit `rows` holds a value that is not finite"));
         }
+        let snapshot_every = match job.snapshot_every_seconds {
+            None => None,
+            Some(s) if s.is_finite() && (0.0..=MAX_SNAPSHOT_EVERY_SECONDS).contains(&s) => {
+                Some(std::time::Duration::from_secs_f64(s))
+            }
+            Some(s) => {
+                return Err(invalid(format!(
+                    "refit `snapshot_every_seconds` is {s}; it must be from 0 to {MAX_SNAPSHOT_EVERY_SECONDS}"
+                )));
+            }
+        };
         Ok(Self {
             job_id: job.job_id,
             autoencoder,
             rows,
             config: schedule_from_wire(job.schedule.as_ref())?,
             rng: rng_from_wire(job.rng.as_ref(), "refit")?,
+            resume_from: job.resume_from.clone(),
+            snapshot_every,
         })
     }
 }
@@ -421,6 +450,26 @@ pub struct SnapshotShape {
     pub latent: usize,
     /// The schedule's most epochs.
     pub max_epochs: u64,
+}
+
+impl SnapshotShape {
+    /// The shape of the refit that trains `ae` on `rows` under `config` from the stream
+    /// `rng` (hashes the rows: [`crate::snapshot::refit_inputs`]).
+    pub fn of_refit(
+        ae: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &ChaCha8Rng,
+    ) -> Self {
+        Self {
+            inputs: crate::snapshot::refit_inputs(ae, rows, config, rng),
+            rows: rows.len(),
+            params: ae.enc_hidden.inputs,
+            hidden: ae.enc_hidden.outputs,
+            latent: ae.enc_latent.outputs,
+            max_epochs: config.max_epochs,
+        }
+    }
 }
 
 /// The snapshot in `message`, checked against the refit `shape` describes: a snapshot of
@@ -671,6 +720,20 @@ mod tests {
                     ..good.clone()
                 },
                 "random stream is missing",
+            ),
+            (
+                v1::RefitJob {
+                    snapshot_every_seconds: Some(-1.0),
+                    ..good.clone()
+                },
+                "snapshot_every_seconds",
+            ),
+            (
+                v1::RefitJob {
+                    snapshot_every_seconds: Some(f64::INFINITY),
+                    ..good.clone()
+                },
+                "snapshot_every_seconds",
             ),
         ];
         for (job, expected) in cases {

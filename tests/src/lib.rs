@@ -317,11 +317,22 @@ impl Server {
     /// Starts `serve --listen LISTEN --results DIR/results EXTRA...` and waits until it
     /// prints its address.
     pub fn start(dir: &Path, listen: &str, extra: &[&str]) -> Self {
+        Self::start_with_env(dir, listen, extra, &[])
+    }
+
+    /// [`Server::start`] with extra environment variables `env` (name, value).
+    pub fn start_with_env(
+        dir: &Path,
+        listen: &str,
+        extra: &[&str],
+        env: &[(String, String)],
+    ) -> Self {
         let results = dir.join("results");
         let results_arg = results.to_string_lossy().into_owned();
         let mut args = vec!["serve", "--listen", listen, "--results", &results_arg];
         args.extend_from_slice(extra);
-        let mut process = Process::start("poms-master", &args, Some(&dir.join("master.log")));
+        let mut process =
+            Process::start_with_env("poms-master", &args, env, Some(&dir.join("master.log")));
         let line = process.wait_for_line("listening on");
         let address = line.rsplit(' ').next().expect("address").to_owned();
         Self {

@@ -243,7 +243,7 @@ async fn session(
     ));
     let mut ticks = interval(heartbeat_every);
     let mut last_heard = Instant::now();
-    let refits = Refits::default();
+    let refits = Refits::new(config.max_message_bytes);
 
     let end = loop {
         tokio::select! {

@@ -16,14 +16,17 @@ use std::sync::Arc;
 
 use poms_proto::{pack_f32, unpack_f32, v1};
 
-use super::{Candidate, Origin, RefitDetail, RefitReport, RefitStore, RefitWatcher, RemoteTrainer};
+use super::{
+    Candidate, Origin, RefitDetail, RefitReport, RefitStore, RefitWatcher, RemoteSnapshots,
+    RemoteTrainer,
+};
 use crate::archive::{GridArchive, Insertion};
 use crate::checkpoint::{CheckpointError, codec};
 use crate::config::{LatentSpread, ManifoldSettings, Mixing, MixingErrors};
 use crate::manifold::Manifold;
 use crate::manifold::autoencoder::Autoencoder;
 use crate::manifold::pca::Pca;
-use crate::manifold::snapshot::{RefitSnapshot, refit_inputs};
+use crate::manifold::snapshot::RefitSnapshot;
 use crate::manifold::train::{Resume, TrainingSet, train_resumable};
 use crate::manifold::wire::SnapshotShape;
 use crate::rng::ChaCha8Rng;
@@ -221,43 +224,56 @@ impl LearnedManifold {
                 .map_or(ControlFlow::Continue(()), |w| w.notify(progress))
         };
         let started = std::time::Instant::now();
-        // A refit interrupted earlier continues here from its snapshot.
+        // A refit interrupted earlier continues from its snapshot, here or elsewhere.
         let kept = self.store.as_deref().map(|store| {
-            let shape = SnapshotShape {
-                inputs: refit_inputs(&current, data, &config, rng),
-                rows: data.len(),
-                params: self.params,
-                hidden: s.hidden_size,
-                latent: s.latent_size,
-                max_epochs: config.max_epochs,
-            };
-            (store, shape.inputs, store.load(&shape))
+            let shape = SnapshotShape::of_refit(&current, data, &config, rng);
+            let from = store.load(&shape);
+            (store, shape, from)
         });
         let earlier_seconds = kept
             .as_ref()
             .and_then(|(_, _, from)| from.as_ref())
             .map_or(0.0, |snapshot| snapshot.seconds);
-        // A refit with a snapshot continues here; one without is offered to the trainer.
-        let elsewhere = match (&kept, &self.trainer) {
-            (Some((_, _, Some(_))), _) | (_, None) => None,
-            (_, Some(trainer)) => trainer.train(&current, data, &config, rng, &mut on_epoch),
-        };
+        // A refit already finished in its snapshot has nothing left to send anywhere.
+        let finished = kept
+            .as_ref()
+            .and_then(|(_, _, from)| from.as_ref())
+            .is_some_and(|from| from.finished);
+        let trainer = self.trainer.as_ref().filter(|_| !finished);
+        let elsewhere = trainer.and_then(|trainer| {
+            let snapshots = kept.as_ref().map(|(store, shape, from)| RemoteSnapshots {
+                shape: *shape,
+                from: from.as_ref(),
+                keeper: *store,
+            });
+            trainer.train(&current, data, &config, rng, &mut on_epoch, snapshots)
+        });
         let (trained, report) = match (elsewhere, kept) {
             (Some((trained, report, after)), kept) => {
                 *rng = after;
-                if let Some((store, inputs, _)) = kept {
-                    let seconds = started.elapsed().as_secs_f64();
+                if let Some((store, shape, _)) = kept {
+                    let seconds = earlier_seconds + started.elapsed().as_secs_f64();
                     store.keep(&RefitSnapshot::finished(
-                        inputs, &trained, &report, rng, seconds,
+                        shape.inputs,
+                        &trained,
+                        &report,
+                        rng,
+                        seconds,
                     ));
                 }
                 (trained, report)
             }
             (None, kept) => {
-                let resume = kept.map(|(keeper, inputs, from)| Resume {
-                    inputs,
-                    from,
-                    keeper,
+                let tried_elsewhere = trainer.is_some();
+                let resume = kept.map(|(store, shape, from)| Resume {
+                    inputs: shape.inputs,
+                    // A worker that went away may have left a later snapshot.
+                    from: if tried_elsewhere {
+                        store.load(&shape)
+                    } else {
+                        from
+                    },
+                    keeper: store,
                 });
                 train_resumable(&current, data, &config, rng, &mut on_epoch, resume)
             }

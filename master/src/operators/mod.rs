@@ -72,7 +72,9 @@ impl std::fmt::Debug for RefitWatcher {
 /// it, or the other place failed, or `on_epoch` asked to stop).
 pub trait RemoteTrainer: Send + Sync + std::fmt::Debug {
     /// Trains `start` on `rows` under `config` from the stream `rng`, reporting epochs
-    /// to `on_epoch`.
+    /// to `on_epoch`, and, with `snapshots`, continuing from its `from` and handing the
+    /// snapshots that come back to its `keeper`; `None` when the refit must be trained
+    /// here instead (from the keeper's latest snapshot).
     fn train(
         &self,
         start: &Autoencoder,
@@ -80,7 +82,20 @@ pub trait RemoteTrainer: Send + Sync + std::fmt::Debug {
         config: &TrainConfig,
         rng: &ChaCha8Rng,
         on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
+        snapshots: Option<RemoteSnapshots<'_>>,
     ) -> Option<(Autoencoder, TrainReport, ChaCha8Rng)>;
+}
+
+/// The snapshots of a refit trained elsewhere: where it continues from and who keeps what
+/// comes back.
+#[derive(Debug, Clone, Copy)]
+pub struct RemoteSnapshots<'a> {
+    /// What a snapshot of this refit must fit.
+    pub shape: SnapshotShape,
+    /// Where an earlier attempt stopped, already checked against `shape`.
+    pub from: Option<&'a RefitSnapshot>,
+    /// Who keeps the snapshots, and how often it wants them.
+    pub keeper: &'a dyn RefitKeeper,
 }
 
 /// Where an experiment keeps snapshots of its autoencoder refits, so a run killed in the

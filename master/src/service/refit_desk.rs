@@ -8,6 +8,12 @@
 //! worker answers with an error, an answer that does not fit the job, or goes away, the
 //! refit is trained here instead, from the same inputs, so the results never depend on
 //! where a refit ran. Answers are taken only from the worker that holds the job.
+//!
+//! When the experiment keeps refit snapshots (`refit.pb`), the job asks for them at the
+//! keeper's interval and starts from the kept one if there is one; each snapshot the
+//! worker sends is checked against the refit and kept as the master's own. So a worker
+//! that goes away in the middle of a long refit costs the epochs since its last snapshot,
+//! not the refit: the master continues from that snapshot.
 
 use std::collections::{BTreeMap, HashMap};
 use std::ops::ControlFlow;
@@ -22,13 +28,15 @@ use super::dispatcher::WorkerId;
 use crate::manifold::autoencoder::Autoencoder;
 use crate::manifold::train::{EpochProgress, TrainConfig, TrainReport};
 use crate::manifold::wire;
-use crate::operators::RemoteTrainer;
+use crate::operators::{RemoteSnapshots, RemoteTrainer};
 use crate::rng::ChaCha8Rng;
 
 /// What a job's worker reported.
 #[derive(Debug)]
 enum Event {
     Epoch(u64, f64),
+    /// A snapshot is waiting in the job's `snapshot` slot.
+    Kept,
     Done(Box<v1::RefitDone>),
     Lost(String),
 }
@@ -44,6 +52,9 @@ struct Eligible {
 struct Job {
     worker: WorkerId,
     events: mpsc::Sender<Event>,
+    /// The latest snapshot the experiment has not taken yet: a newer one replaces it, so
+    /// a worker that sends faster than the experiment keeps costs one snapshot of memory.
+    snapshot: Option<Box<v1::RefitSnapshot>>,
 }
 
 #[derive(Debug, Default)]
@@ -150,6 +161,30 @@ impl RefitDesk {
         }
     }
 
+    /// A worker's snapshot of a job's refit; returns `false` (and drops it) unless the
+    /// worker holds the job.
+    pub fn kept(&self, worker: WorkerId, kept: v1::RefitKept) -> bool {
+        let mut state = self.lock();
+        let Some(job) = state
+            .jobs
+            .get_mut(&kept.job_id)
+            .filter(|j| j.worker == worker)
+        else {
+            return false;
+        };
+        if let Some(snapshot) = kept.snapshot
+            && job.snapshot.replace(Box::new(snapshot)).is_none()
+        {
+            let _ = job.events.send(Event::Kept);
+        }
+        true
+    }
+
+    /// Takes the snapshot waiting for job `job_id`, if any.
+    fn take_snapshot(&self, job_id: u64) -> Option<Box<v1::RefitSnapshot>> {
+        self.lock().jobs.get_mut(&job_id)?.snapshot.take()
+    }
+
     /// A worker's answer; returns `false` (and drops it) unless the worker holds the job.
     pub fn done(&self, worker: WorkerId, done: v1::RefitDone) -> bool {
         let mut state = self.lock();
@@ -210,7 +245,14 @@ impl RefitDesk {
         eligible.running += 1;
         let name = eligible.name.clone();
         let (events, received) = mpsc::channel();
-        state.jobs.insert(job_id, Job { worker, events });
+        state.jobs.insert(
+            job_id,
+            Job {
+                worker,
+                events,
+                snapshot: None,
+            },
+        );
         Some((job_id, name, received))
     }
 
@@ -242,10 +284,15 @@ impl RemoteTrainer for RefitDesk {
         config: &TrainConfig,
         rng: &ChaCha8Rng,
         on_epoch: &mut dyn FnMut(EpochProgress) -> ControlFlow<()>,
+        snapshots: Option<RemoteSnapshots<'_>>,
     ) -> Option<(Autoencoder, TrainReport, ChaCha8Rng)> {
-        let (job_id, worker, events) =
-            self.send(|job_id| wire::refit_job(job_id, start, rows, config, rng))?;
-        tracing::info!(worker = %worker, job = job_id, rows = rows.len(), "refit sent to a worker");
+        let (job_id, worker, events) = self.send(|job_id| v1::RefitJob {
+            resume_from: snapshots.and_then(|s| s.from).map(wire::snapshot_to_wire),
+            snapshot_every_seconds: snapshots.map(|s| s.keeper.interval().as_secs_f64()),
+            ..wire::refit_job(job_id, start, rows, config, rng)
+        })?;
+        let from_epoch = snapshots.and_then(|s| s.from).map_or(0, |s| s.epochs);
+        tracing::info!(worker = %worker, job = job_id, rows = rows.len(), from_epoch, "refit sent to a worker");
         let held_out = config.test_share > 0.0;
         let (mut epoch, mut loss) = (0, f64::NAN);
         loop {
@@ -256,8 +303,14 @@ impl RemoteTrainer for RefitDesk {
                     Some(Event::Lost("the desk forgot the job".into()))
                 }
             };
+            let heard_nothing = event.is_none();
             match event {
                 Some(Event::Epoch(e, l)) => (epoch, loss) = (e.min(config.max_epochs), l),
+                Some(Event::Kept) => {
+                    if let Some(snapshot) = self.take_snapshot(job_id) {
+                        keep(&snapshot, snapshots, &worker, job_id);
+                    }
+                }
                 Some(Event::Done(done)) => {
                     return match wire::refit_outcome(&done, start, config) {
                         Ok(outcome) => Some(outcome),
@@ -273,7 +326,7 @@ impl RemoteTrainer for RefitDesk {
                 }
                 None => {}
             }
-            if epoch > 0 || event.is_none() {
+            if epoch > 0 || heard_nothing {
                 let heard = on_epoch(EpochProgress {
                     epoch,
                     max_epochs: config.max_epochs,
@@ -289,6 +342,29 @@ impl RemoteTrainer for RefitDesk {
     }
 }
 
+/// Keeps a worker's snapshot of job `job_id` when it is one of this refit (checked as a
+/// `refit.pb` is) and not a finished one (the answer carries that).
+fn keep(
+    snapshot: &v1::RefitSnapshot,
+    snapshots: Option<RemoteSnapshots<'_>>,
+    worker: &str,
+    job_id: u64,
+) {
+    let Some(snapshots) = snapshots else {
+        tracing::warn!(worker = %worker, job = job_id, "refit snapshot the job did not ask for; dropped");
+        return;
+    };
+    match wire::snapshot_from_wire(snapshot, &snapshots.shape) {
+        Ok(snapshot) if !snapshot.finished => snapshots.keeper.keep(&snapshot),
+        Ok(_) => {
+            tracing::warn!(worker = %worker, job = job_id, "finished refit snapshot dropped: the answer carries it");
+        }
+        Err(problem) => {
+            tracing::warn!(worker = %worker, job = job_id, %problem, "refit snapshot refused");
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use std::sync::Arc;
@@ -296,7 +372,9 @@ mod tests {
     use super::*;
     use crate::manifold::planted::planted_manifold;
     use crate::manifold::rng::{Stream, stream};
-    use crate::manifold::train::train;
+    use crate::manifold::snapshot::{RefitKeeper, RefitSnapshot};
+    use crate::manifold::train::{Resume, train, train_resumable};
+    use crate::manifold::wire::SnapshotShape;
     use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
 
     type Trained = Option<(Autoencoder, TrainReport, ChaCha8Rng)>;
@@ -335,8 +413,184 @@ mod tests {
                 &config,
                 &rng,
                 &mut |_| ControlFlow::Continue(()),
+                None,
             )
         })
+    }
+
+    /// Keeps every snapshot it is given.
+    #[derive(Debug, Default)]
+    struct KeepAll(Mutex<Vec<RefitSnapshot>>);
+
+    impl RefitKeeper for KeepAll {
+        fn interval(&self) -> Duration {
+            Duration::ZERO
+        }
+        fn keep(&self, snapshot: &RefitSnapshot) {
+            self.0.lock().expect("lock").push(snapshot.clone());
+        }
+    }
+
+    impl KeepAll {
+        fn epochs(&self) -> Vec<u64> {
+            self.0
+                .lock()
+                .expect("lock")
+                .iter()
+                .map(|s| s.epochs)
+                .collect()
+        }
+    }
+
+    /// The refit of [`setup`] with 6 epochs, trained here, and every snapshot of it.
+    fn snapshots_of(
+        ae: &Autoencoder,
+        rows: &[Vec<f32>],
+    ) -> (TrainConfig, SnapshotShape, Vec<RefitSnapshot>) {
+        let config = TrainConfig {
+            max_epochs: 6,
+            ..TrainConfig::fast(8, 0.25)
+        };
+        let rng = stream(2, Stream::Manifold);
+        let shape = SnapshotShape::of_refit(ae, rows, &config, &rng);
+        let all = KeepAll::default();
+        let resume = Resume {
+            inputs: shape.inputs,
+            from: None,
+            keeper: &all,
+        };
+        train_resumable(
+            ae,
+            rows,
+            &config,
+            &mut rng.clone(),
+            &mut |_| ControlFlow::Continue(()),
+            Some(resume),
+        );
+        let kept = all.0.into_inner().expect("lock");
+        // Epochs 1 to 5, then the finished refit at epoch 6.
+        assert_eq!(kept.len(), 6);
+        assert!(kept[5].finished && !kept[4].finished);
+        (config, shape, kept)
+    }
+
+    fn kept_message(job_id: u64, snapshot: &RefitSnapshot) -> v1::RefitKept {
+        v1::RefitKept {
+            job_id,
+            snapshot: Some(wire::snapshot_to_wire(snapshot)),
+        }
+    }
+
+    #[test]
+    fn a_worker_s_snapshots_are_kept_and_the_job_starts_from_the_kept_one() {
+        let (desk, ae, rows, _) = setup();
+        let (config, shape, all) = snapshots_of(&ae, &rows);
+        let mut inbox = join(&desk, 1);
+        let keeper = Arc::new(KeepAll::default());
+        let waiting = {
+            let (desk, ae, rows, keeper) = (
+                Arc::clone(&desk),
+                ae.clone(),
+                rows.clone(),
+                Arc::clone(&keeper),
+            );
+            let from = all[1].clone();
+            std::thread::spawn(move || {
+                let snapshots = RemoteSnapshots {
+                    shape,
+                    from: Some(&from),
+                    keeper: &*keeper,
+                };
+                let rng = stream(2, Stream::Manifold);
+                desk.train(
+                    &ae,
+                    &rows,
+                    &config,
+                    &rng,
+                    &mut |_| ControlFlow::Continue(()),
+                    Some(snapshots),
+                )
+            })
+        };
+        let job = job_of(&mut inbox);
+        assert_eq!(
+            job.snapshot_every_seconds,
+            Some(0.0),
+            "the keeper's interval"
+        );
+        assert_eq!(job.resume_from, Some(wire::snapshot_to_wire(&all[1])));
+        assert!(
+            !desk.kept(2, kept_message(job.job_id, &all[3])),
+            "not worker 2's job"
+        );
+        assert!(desk.kept(1, kept_message(job.job_id, &all[3])));
+        // Bounded wait for the experiment thread to keep it.
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while keeper.epochs().is_empty() {
+            assert!(std::time::Instant::now() < deadline, "never kept");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert_eq!(keeper.epochs(), vec![4]);
+        desk.remove_worker(1);
+        assert!(
+            waiting.join().expect("thread").is_none(),
+            "left: train here"
+        );
+        assert_eq!(
+            keeper.0.lock().expect("lock").as_slice(),
+            &all[3..4],
+            "the worker's snapshot, bit for bit"
+        );
+    }
+
+    #[test]
+    fn a_newer_snapshot_replaces_one_the_experiment_has_not_taken() {
+        let (desk, ae, rows, _) = setup();
+        let (_, _, all) = snapshots_of(&ae, &rows);
+        let _inbox = join(&desk, 1);
+        let (job_id, _, events) = desk
+            .send(|id| {
+                wire::refit_job(
+                    id,
+                    &ae,
+                    &rows,
+                    &TrainConfig::fast(8, 0.25),
+                    &stream(2, Stream::Manifold),
+                )
+            })
+            .expect("sent");
+        assert!(desk.kept(1, kept_message(job_id, &all[0])));
+        assert!(desk.kept(1, kept_message(job_id, &all[2])));
+        assert!(matches!(events.try_recv(), Ok(Event::Kept)));
+        assert!(events.try_recv().is_err(), "one notice for both");
+        let taken = desk.take_snapshot(job_id).expect("waiting");
+        assert_eq!(*taken, wire::snapshot_to_wire(&all[2]));
+        assert!(desk.take_snapshot(job_id).is_none());
+    }
+
+    #[test]
+    fn only_an_unfinished_snapshot_of_this_refit_is_kept() {
+        let (_, ae, rows, _) = setup();
+        let (_, shape, all) = snapshots_of(&ae, &rows);
+        let keeper = KeepAll::default();
+        let snapshots = RemoteSnapshots {
+            shape,
+            from: None,
+            keeper: &keeper,
+        };
+        let other = RefitSnapshot {
+            inputs: shape.inputs ^ 1,
+            ..all[2].clone()
+        };
+        keep(&wire::snapshot_to_wire(&other), Some(snapshots), "w", 1);
+        keep(&wire::snapshot_to_wire(&all[5]), Some(snapshots), "w", 1);
+        keep(&wire::snapshot_to_wire(&all[2]), None, "w", 1);
+        assert!(
+            keeper.epochs().is_empty(),
+            "another refit's, a finished one, one not asked for"
+        );
+        keep(&wire::snapshot_to_wire(&all[2]), Some(snapshots), "w", 1);
+        assert_eq!(keeper.epochs(), vec![3]);
     }
 
     fn job_of(inbox: &mut UnboundedReceiver<v1::MasterMessage>) -> v1::RefitJob {

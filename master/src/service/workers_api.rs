@@ -231,6 +231,12 @@ impl v1::workers_server::Workers for WorkersApi {
                                 Some(worker_message::Kind::RefitEpoch(report)) => {
                                     dispatcher.refits().epoch(worker, &report);
                                 }
+                                Some(worker_message::Kind::RefitKept(kept)) => {
+                                    let job = kept.job_id;
+                                    if !dispatcher.refits().kept(worker, kept) {
+                                        tracing::warn!(worker = %name, job, "refit snapshot for a job this worker does not hold; dropped");
+                                    }
+                                }
                                 Some(worker_message::Kind::RefitDone(done)) => {
                                     let job = done.job_id;
                                     if !dispatcher.refits().done(worker, done) {
