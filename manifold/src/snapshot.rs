@@ -101,15 +101,42 @@ pub fn fnv1a(hash: u64, bytes: &[u8]) -> u64 {
 pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
 
 /// The digest of a refit's inputs: the model it starts from, its rows, its schedule and
-/// the Manifold stream at its start, as the [`crate::wire::refit_job`] they make.
+/// the Manifold stream at its start, as the [`crate::wire::refit_job`] they make, encoded.
+/// The job's bytes are hashed in the order they would be written, the rows one at a time,
+/// so no copy of the training set (tens of MB on a large archive) is made.
 pub fn refit_inputs(
     ae: &Autoencoder,
     rows: &[Vec<f32>],
     config: &TrainConfig,
     rng: &ChaCha8Rng,
 ) -> u64 {
-    let job = crate::wire::refit_job(0, ae, rows, config, rng);
-    fnv1a(FNV_OFFSET, &job.encode_to_vec())
+    use poms_proto::v1;
+    use prost::encoding::{WireType, encode_key, encode_varint};
+    // Fields in tag order, as prost writes them; job_id 0 is not written.
+    let model = v1::RefitJob {
+        autoencoder: crate::wire::autoencoder_to_wire(ae),
+        ..v1::RefitJob::default()
+    };
+    let mut hash = fnv1a(FNV_OFFSET, &model.encode_to_vec());
+    let values: usize = rows.iter().map(Vec::len).sum();
+    if values > 0 {
+        let mut key = Vec::with_capacity(16);
+        encode_key(3, WireType::LengthDelimited, &mut key);
+        encode_varint(4 * values as u64, &mut key);
+        hash = fnv1a(hash, &key);
+        let mut row_bytes = Vec::new();
+        for row in rows {
+            row_bytes.clear();
+            poms_proto::pack_f32(row, &mut row_bytes);
+            hash = fnv1a(hash, &row_bytes);
+        }
+    }
+    let rest = v1::RefitJob {
+        schedule: Some(crate::wire::schedule_to_wire(config)),
+        rng: Some(crate::wire::rng_to_wire(rng)),
+        ..v1::RefitJob::default()
+    };
+    fnv1a(hash, &rest.encode_to_vec())
 }
 
 #[cfg(test)]
@@ -125,6 +152,22 @@ mod tests {
     use crate::rng::{Stream, stream};
     use crate::train::{Resume, TrainReport, train, train_resumable};
     use crate::wire::{SnapshotShape, snapshot_from_wire, snapshot_to_wire};
+
+    #[test]
+    fn the_inputs_digest_is_that_of_the_encoded_job() {
+        let (ae, rows, config) = refit();
+        let rng = stream(9, Stream::Manifold);
+        let job = crate::wire::refit_job(0, &ae, &rows, &config, &rng);
+        assert_eq!(
+            refit_inputs(&ae, &rows, &config, &rng),
+            fnv1a(FNV_OFFSET, &job.encode_to_vec())
+        );
+        let one_row_less = &rows[..rows.len() - 1];
+        assert_ne!(
+            refit_inputs(&ae, one_row_less, &config, &rng),
+            refit_inputs(&ae, &rows, &config, &rng)
+        );
+    }
 
     /// Keeps every snapshot it is given.
     #[derive(Debug, Default)]

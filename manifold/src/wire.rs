@@ -153,7 +153,7 @@ fn autoencoder_of_its_own_sizes(layers: &[v1::DenseLayer]) -> Result<Autoencoder
     autoencoder_from_wire(layers, params, hidden, latent)
 }
 
-fn schedule_to_wire(config: &TrainConfig) -> v1::RefitSchedule {
+pub(crate) fn schedule_to_wire(config: &TrainConfig) -> v1::RefitSchedule {
     v1::RefitSchedule {
         learning_rate: config.learning_rate,
         max_epochs: config.max_epochs,
