@@ -5,12 +5,12 @@
 //! connection speaking the real protocol: a `Hello` with this build's true golden rollouts
 //! (so it passes the master's join check honestly) and its thread count, credit for
 //! `prefetch` batches per thread (at most 16) like `poms-worker`, a result and one more
-//! credit per batch, and heartbeats. It "runs" a batch by giving each policy, in order, to
-//! its earliest free thread for that policy's simulated rollout time (one thread: the sum
-//! of the batch's times); the batch is answered when its last policy ends. Its clocks are
-//! virtual: a policy starts when its thread's previous one ended (or when the batch
-//! arrived, if the thread was idle), so the timer's granularity does not add up across
-//! back-to-back batches.
+//! credit per batch, and heartbeats; refit jobs go to `poms-worker`'s own trainer. It
+//! "runs" a batch by giving each policy, in order, to its earliest free thread for that
+//! policy's simulated rollout time (one thread: the sum of the batch's times); the batch is
+//! answered when its last policy ends. Its clocks are virtual: a policy starts when its
+//! thread's previous one ended (or when the batch arrived, if the thread was idle), so the
+//! timer's granularity does not add up across back-to-back batches.
 //!
 //! The child ends when its standard input closes, then prints one line:
 //! `STATS evaluations batches busy_seconds cpu_seconds` and one `BINS` line of busy
@@ -27,30 +27,6 @@ use tokio_stream::wrappers::ReceiverStream;
 
 use super::sim::{self, Distribution, Model};
 use super::timer::Timer;
-
-/// Trains a refit job as `poms-worker` does (on its own thread) and answers it on `tx`.
-fn train_refit(job: v1::RefitJob, tx: mpsc::Sender<v1::WorkerMessage>) {
-    std::thread::spawn(move || {
-        let done = match poms_manifold::wire::RefitRequest::from_wire(&job) {
-            Ok(request) => {
-                let mut rng = request.rng.clone();
-                let (trained, report) = poms_manifold::train::train(
-                    &request.autoencoder,
-                    &request.rows,
-                    &request.config,
-                    &mut rng,
-                );
-                poms_manifold::wire::refit_done(request.job_id, &trained, &report, &rng)
-            }
-            Err(problem) => v1::RefitDone {
-                job_id: job.job_id,
-                error: problem.to_string(),
-                ..v1::RefitDone::default()
-            },
-        };
-        let _ = tx.blocking_send(message(worker_message::Kind::RefitDone(done)));
-    });
-}
 
 /// What the child was asked to run.
 #[derive(Debug, Clone)]
@@ -134,9 +110,12 @@ async fn slot(
         .connect()
         .await
         .map_err(|e| format!("slot {index}: connect: {e}"))?;
+    const MAX_MESSAGE_BYTES: usize = 64 << 20;
     let mut client = WorkersClient::new(channel)
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20);
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    // The worker's own refit trainer: snapshots and cancels as a real worker handles them.
+    let refits = poms_worker::refits::Refits::new(MAX_MESSAGE_BYTES);
     let (tx, rx) = mpsc::channel(64);
     let threads = args.worker_threads.max(1);
     let mut hello = poms_proto::wire::hello(
@@ -195,7 +174,10 @@ async fn slot(
                     });
                 }
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Refit(job)) })) => {
-                    train_refit(job, tx.clone());
+                    refits.start(job, tx.clone());
+                }
+                Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::RefitCancel(cancel)) })) => {
+                    refits.cancel(cancel.job_id);
                 }
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Welcome(welcome)) })) => {
                     credit_in_results = welcome.credit_in_results;
