@@ -405,6 +405,16 @@ pub fn poms_spec(evals: &str, seed: &str, extra: &[&str]) -> Vec<String> {
         .collect()
 }
 
+/// PoMS with a first refit long enough to be interrupted or to outlast a snapshot: the
+/// authors' schedule runs its every epoch (nothing held out), up to 3,000.
+pub fn poms_long_first_refit_spec() -> Vec<String> {
+    poms_spec(
+        "1200",
+        "4",
+        &["--ae-schedule", "authors", "--ae-max-epochs", "3000"],
+    )
+}
+
 /// `submit` of `spec` (flags) to `url`; returns the experiment id.
 pub fn submit_spec(url: &str, spec: &[String]) -> String {
     let mut args = vec!["submit", "--master", url];
@@ -439,16 +449,20 @@ pub fn assert_same_results(a: &Path, b: &Path) {
     }
 }
 
-/// Runs the small spec embedded into `dir/embedded` and returns that folder.
-pub fn embedded_reference(dir: &Path, evals: &str, seed: &str) -> PathBuf {
+/// Runs `spec` (flags) embedded on 2 threads into `dir/embedded` and returns that folder.
+pub fn embedded_run(dir: &Path, spec: &[String]) -> PathBuf {
     let out = dir.join("embedded");
     let out_arg = out.to_string_lossy().into_owned();
-    let spec = small_spec(evals, seed);
     let mut args: Vec<&str> = vec!["run"];
     args.extend(spec.iter().map(String::as_str));
     args.extend(["--out", &out_arg, "--threads", "2"]);
     master(&args);
     out
+}
+
+/// Runs the small spec embedded into `dir/embedded` and returns that folder.
+pub fn embedded_reference(dir: &Path, evals: &str, seed: &str) -> PathBuf {
+    embedded_run(dir, &small_spec(evals, seed))
 }
 
 /// `submit` to `url` with the small spec; returns the experiment id.

@@ -4,30 +4,15 @@
 //! last snapshot, not from its first epoch. The results are the embedded run's, bit for bit.
 
 use poms_tests::{
-    Server, assert_same_results, master, master_output, poms_spec, submit_spec, temp_dir,
-    wait_for_file,
+    Server, assert_same_results, embedded_run, master_output, poms_long_first_refit_spec,
+    submit_spec, temp_dir, wait_for_file,
 };
-
-/// PoMS with a first refit long enough to outlast a snapshot: the authors' schedule runs
-/// its every epoch (nothing held out).
-fn spec() -> Vec<String> {
-    poms_spec(
-        "1200",
-        "4",
-        &["--ae-schedule", "authors", "--ae-max-epochs", "3000"],
-    )
-}
 
 #[test]
 fn a_refit_continues_from_its_dead_worker_s_last_snapshot() {
     let dir = temp_dir("refit-continued-from-worker");
-    let spec = spec();
-    let embedded = dir.join("embedded");
-    let embedded_arg = embedded.to_string_lossy().into_owned();
-    let mut run = vec!["run"];
-    run.extend(spec.iter().map(String::as_str));
-    run.extend(["--out", &embedded_arg, "--threads", "2"]);
-    master(&run);
+    let spec = poms_long_first_refit_spec();
+    let embedded = embedded_run(&dir, &spec);
 
     let every_second = [("POMS_REFIT_SNAPSHOT_SECS".to_owned(), "1".to_owned())];
     let server =

@@ -3,30 +3,15 @@
 //! and the results are the embedded run's, bit for bit.
 
 use poms_tests::{
-    Server, assert_same_results, master, master_output, poms_spec, submit_spec, temp_dir,
-    wait_for_file_text,
+    Server, assert_same_results, embedded_run, master_output, poms_long_first_refit_spec,
+    submit_spec, temp_dir, wait_for_file_text,
 };
-
-/// The distributed tests' small spec with PoMS and refits long enough to be interrupted:
-/// the authors' schedule runs the first refit's every epoch (nothing held out).
-fn spec() -> Vec<String> {
-    poms_spec(
-        "1200",
-        "4",
-        &["--ae-schedule", "authors", "--ae-max-epochs", "3000"],
-    )
-}
 
 #[test]
 fn a_refit_whose_worker_dies_is_trained_by_the_master() {
     let dir = temp_dir("refit-worker-killed");
-    let spec = spec();
-    let embedded = dir.join("embedded");
-    let embedded_arg = embedded.to_string_lossy().into_owned();
-    let mut run = vec!["run"];
-    run.extend(spec.iter().map(String::as_str));
-    run.extend(["--out", &embedded_arg, "--threads", "2"]);
-    master(&run);
+    let spec = poms_long_first_refit_spec();
+    let embedded = embedded_run(&dir, &spec);
 
     let server = Server::start(&dir, "127.0.0.1:0", &["--refits-on-workers"]);
     let mut doomed = server.worker(&dir, "w0", &[]);

@@ -2,7 +2,7 @@
 //! worker, and the results are the embedded run's, bit for bit.
 
 use poms_tests::{
-    Server, assert_same_results, master, master_output, poms_spec, submit_spec, temp_dir,
+    Server, assert_same_results, embedded_run, master_output, poms_spec, submit_spec, temp_dir,
 };
 
 /// Quick refits; two loops after the initial population, so two refits.
@@ -13,13 +13,8 @@ fn spec() -> Vec<String> {
 #[test]
 fn refits_trained_on_a_worker_give_the_embedded_results() {
     let dir = temp_dir("refits-on-workers");
-    let embedded = dir.join("embedded");
-    let embedded_arg = embedded.to_string_lossy().into_owned();
     let spec = spec();
-    let mut run = vec!["run"];
-    run.extend(spec.iter().map(String::as_str));
-    run.extend(["--out", &embedded_arg, "--threads", "2"]);
-    master(&run);
+    let embedded = embedded_run(&dir, &spec);
 
     let server = Server::start(&dir, "127.0.0.1:0", &["--refits-on-workers"]);
     let mut worker = server.worker(&dir, "w0", &[]);

@@ -131,6 +131,17 @@ fn plot_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> R
     ReportError::Plot(e.to_string())
 }
 
+/// Draws one figure twice, `draw(area, args...)` on a `stem.png` and a `stem.svg` of `size`
+/// (a macro: the two backends are different types).
+macro_rules! png_and_svg {
+    ($stem:expr, $size:expr, $draw:ident($($arg:expr),* $(,)?)) => {{
+        let png = $stem.with_extension("png");
+        $draw(BitMapBackend::new(&png, $size).into_drawing_area(), $($arg),*).map_err(plot_err)?;
+        let svg = $stem.with_extension("svg");
+        $draw(SVGBackend::new(&svg, $size).into_drawing_area(), $($arg),*).map_err(plot_err)
+    }};
+}
+
 /// Writes the coverage figure to `stem.png` and `stem.svg`.
 pub fn coverage_figure(stem: &Path, title: &str, curves: &[AlgoCurves]) -> Result<(), ReportError> {
     register_font()?;
@@ -139,20 +150,7 @@ pub fn coverage_figure(stem: &Path, title: &str, curves: &[AlgoCurves]) -> Resul
     } else {
         COVERAGE_SIZE_SINGLE
     };
-    let png = stem.with_extension("png");
-    draw_coverage(
-        BitMapBackend::new(&png, size).into_drawing_area(),
-        title,
-        curves,
-    )
-    .map_err(plot_err)?;
-    let svg = stem.with_extension("svg");
-    draw_coverage(
-        SVGBackend::new(&svg, size).into_drawing_area(),
-        title,
-        curves,
-    )
-    .map_err(plot_err)
+    png_and_svg!(stem, size, draw_coverage(title, curves))
 }
 
 /// Writes the heatmap figure to `stem.png` and `stem.svg`.
@@ -164,22 +162,7 @@ pub fn heatmap_figure(
 ) -> Result<(), ReportError> {
     register_font()?;
     let size = heatmap_size(panels.len());
-    let png = stem.with_extension("png");
-    draw_heatmaps(
-        BitMapBackend::new(&png, size).into_drawing_area(),
-        title,
-        axes,
-        panels,
-    )
-    .map_err(plot_err)?;
-    let svg = stem.with_extension("svg");
-    draw_heatmaps(
-        SVGBackend::new(&svg, size).into_drawing_area(),
-        title,
-        axes,
-        panels,
-    )
-    .map_err(plot_err)
+    png_and_svg!(stem, size, draw_heatmaps(title, axes, panels))
 }
 
 /// Writes the refit-cost figure to `stem.png` and `stem.svg`: `points` coloured by
@@ -192,24 +175,11 @@ pub fn refit_cost_figure(
     line: Option<&CostLine>,
 ) -> Result<(), ReportError> {
     register_font()?;
-    let png = stem.with_extension("png");
-    draw_refit_cost(
-        BitMapBackend::new(&png, REFIT_COST_SIZE).into_drawing_area(),
-        title,
-        algos,
-        points,
-        line,
+    png_and_svg!(
+        stem,
+        REFIT_COST_SIZE,
+        draw_refit_cost(title, algos, points, line)
     )
-    .map_err(plot_err)?;
-    let svg = stem.with_extension("svg");
-    draw_refit_cost(
-        SVGBackend::new(&svg, REFIT_COST_SIZE).into_drawing_area(),
-        title,
-        algos,
-        points,
-        line,
-    )
-    .map_err(plot_err)
 }
 
 /// Pixel size of a heatmap figure with `panels` panels.
