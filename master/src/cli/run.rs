@@ -25,7 +25,8 @@ pub struct RunArgs {
     /// Replace the results already in --out.
     #[arg(long)]
     overwrite: bool,
-    /// Evaluator threads (0 = one per core).
+    /// Cores the run may keep busy (0 = every core): its evaluator threads, and the most
+    /// its autoencoder refits use (results do not depend on it).
     #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Log the parameters of every evaluation in log.mcap, not only of inserted policies.
@@ -56,7 +57,17 @@ impl MemoryArgs {
     }
 }
 
+/// Holds this process's refits to `threads` cores (0: every core, the default). Two runs
+/// side by side with `--threads 1` each then keep one core each busy, instead of four
+/// threads, two of them refit helpers that spin, sharing two cores.
+pub fn limit_refit_cores(threads: usize) {
+    if threads > 0 {
+        poms_master::manifold::cores::set_refit_cores(threads);
+    }
+}
+
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    limit_refit_cores(args.threads);
     if let Some(dir) = &args.resume {
         if args.spec.any_given() {
             anyhow::bail!(

@@ -52,7 +52,8 @@ pub struct SweepArgs {
     /// PEM CA certificate to trust for a TLS --master.
     #[arg(long, requires = "master")]
     tls_ca: Option<PathBuf>,
-    /// Evaluator threads of each run (0 = one per core); runs go one after the other.
+    /// Cores each run may keep busy (0 = every core): its evaluator threads and the most
+    /// its refits use; runs go one after the other.
     #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Size of the initial U(-1, 1) population.
@@ -177,6 +178,7 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     };
+    super::run::limit_refit_cores(args.threads);
     let tally = run_sweep(&args)?;
     println!(
         "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch)",
