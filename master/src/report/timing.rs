@@ -20,7 +20,7 @@ pub const TIMING_FILE: &str = "timing.csv";
 
 /// Header of [`TIMING_FILE`]: `what` is `refit` (one line per refit, its loop, training
 /// rows, epochs and seconds) or `run` (the run's active wall seconds, the other columns
-/// empty). Seconds 0 = not logged.
+/// empty). Seconds are written to the microsecond; 0 = not logged.
 pub const TIMING_HEADER: &str = "env,algo,seed,what,loop,rows,epochs,seconds";
 
 /// One refit's cost.
@@ -153,11 +153,11 @@ pub fn write_timing_lines(out: &mut String, key: RunKey<'_>, timing: &RunTiming)
     for r in &timing.refits {
         let _ = writeln!(
             out,
-            "{env},{algo},{seed},refit,{},{},{},{}",
+            "{env},{algo},{seed},refit,{},{},{},{:.6}",
             r.loop_index, r.rows, r.epochs, r.seconds
         );
     }
-    let _ = writeln!(out, "{env},{algo},{seed},run,,,,{}", timing.wall_seconds);
+    let _ = writeln!(out, "{env},{algo},{seed},run,,,,{:.6}", timing.wall_seconds);
 }
 
 /// The lines of a [`TIMING_FILE`] text for `key`; `None` when it has no `run` line for it.
@@ -342,12 +342,10 @@ mod tests {
                 (a.loop_index, a.rows, a.epochs),
                 (b.loop_index, b.rows, b.epochs)
             );
-            assert!(
-                (a.seconds - b.seconds).abs() <= 1e-9 * b.seconds,
-                "{a:?} {b:?}"
-            );
+            // Written to the microsecond.
+            assert!((a.seconds - b.seconds).abs() <= 5e-7, "{a:?} {b:?}");
         }
-        assert!((kept.wall_seconds - timing.wall_seconds).abs() <= 1e-9 * timing.wall_seconds);
+        assert!((kept.wall_seconds - timing.wall_seconds).abs() <= 5e-7);
     }
 
     #[test]
