@@ -432,6 +432,19 @@ static TABLE: &[Entry] = &[
             ],
         )]),
     },
+    Entry {
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/kicker --out docs/results/kicker",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout("report of 40 runs written to docs/results/kicker"),
+                FileHas("docs/results/kicker/report.md", "| poms † | 5 | 20000 |"),
+                Png("docs/results/kicker/coverage-bipedal-kicker.png"),
+            ],
+        )
+        .prepare(copy_kept_kicker_runs)]),
+    },
     // ---- README.md, docs/deployment.md: the token -------------------------------------
     Entry {
         doc: "cp deploy/poms.env.example deploy/poms.env",
@@ -1207,6 +1220,24 @@ fn copy_env_example(dir: &Path) {
         dir.join("deploy/poms.env.example"),
     )
     .expect("copy deploy/poms.env.example");
+}
+
+/// The repository's `docs/results/runs/kicker/` (spec, coverage, archive and timing of
+/// each run), copied into the test's folder.
+fn copy_kept_kicker_runs(dir: &Path) {
+    let from = workspace_root().join("docs/results/runs/kicker");
+    let to = dir.join("docs/results/runs/kicker");
+    let runs = std::fs::read_dir(&from).expect("docs/results/runs/kicker");
+    for run in runs {
+        let run = run.expect("a run folder").path();
+        let into = to.join(run.file_name().expect("a folder name"));
+        std::fs::create_dir_all(&into).expect("the run's folder in the test folder");
+        for file in std::fs::read_dir(&run).expect("the run's files") {
+            let file = file.expect("a run file").path();
+            std::fs::copy(&file, into.join(file.file_name().expect("a file name")))
+                .expect("copy a kept run file");
+        }
+    }
 }
 
 fn all_is_eight_algorithms(ctx: &Ctx, _: &str) -> Result<(), String> {
