@@ -121,6 +121,7 @@ pub fn refit_inputs(
     let values: usize = rows.iter().map(Vec::len).sum();
     if values > 0 {
         let mut key = Vec::with_capacity(16);
+        // Tag 3: `RefitJob.rows`, every row's floats packed in one field.
         encode_key(3, WireType::LengthDelimited, &mut key);
         encode_varint(4 * values as u64, &mut key);
         hash = fnv1a(hash, &key);

@@ -21,7 +21,7 @@
 //!   `log.mcap` (or, without it, a `timing.csv`), each run's active wall time and the share
 //!   of it its refits took ([`timing`]).
 //! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
-//!   training rows, with the least-squares line that `report.md` quotes ([`refit_cost`]).
+//!   training rows, with the Theil–Sen line that `report.md` quotes ([`refit_cost`]).
 //! - `timing.csv`: those times, one line per refit and one per run, in the format a run
 //!   folder kept without its log can hold them ([`timing::TIMING_FILE`]).
 //!
@@ -445,7 +445,7 @@ fn write_refit_cost(
             let _ = writeln!(
                 markdown,
                 "Refit cost: {:.2} ms + {:.1} µs per policy in the training set, per epoch \
-                 (least squares over {} refits of at least {} epochs, {}–{} policies; \
+                 (Theil–Sen line over {} refits of at least {} epochs, {}–{} policies; \
                  wall-clock, so it is this machine's and its load's): a refit of the \
                  `paper` schedule's most epochs, {cap}, on {} policies ≈ {}.\n",
                 1e3 * line.intercept,

@@ -9,7 +9,7 @@
 //!   two grid axes; colour = number of filled cells along the collapsed axes, empty cells
 //!   light grey, shared colour scale with a colour bar (the paper's Figure 4).
 //! - [`refit_cost_figure`]: every timed refit's milliseconds per epoch against its training
-//!   rows, one colour per algorithm, and the least-squares line through them.
+//!   rows, one colour per algorithm, and the Theil–Sen line through them.
 //!
 //! Text is drawn with DejaVu Sans from the `dejavu` crate through plotters' pure-Rust
 //! `ab_glyph` path (no fontconfig); colours are the Okabe–Ito palette, and the heatmap

@@ -1,10 +1,14 @@
 //! What a refit costs against the archive it trains on: per epoch, the autoencoder sees
 //! every training row once and every held-out row once, so its seconds per epoch should
-//! grow linearly with the rows. [`fit`] puts a least-squares line through the refits of a
-//! report, [`plots::refit_cost_figure`](super::plots::refit_cost_figure) draws them.
+//! grow linearly with the rows. [`fit`] puts a Theil–Sen line (the median of the pairwise
+//! slopes, then the median intercept) through the refits of a report,
+//! [`plots::refit_cost_figure`](super::plots::refit_cost_figure) draws them.
 //!
 //! Times are wall-clock: they move with the machine and its load, so the line describes
-//! the machine the runs ran on, not the algorithm.
+//! the machine the runs ran on, not the algorithm. A refit that shared its cores with a
+//! build runs several times slower per epoch; least squares gave such points full weight
+//! (on the kept Bipedal-Kicker runs 42.6 µs per policy against ~25 on an idle core), the
+//! medians ignore them while they are under about three in ten.
 
 use super::timing::RefitTime;
 
@@ -55,9 +59,10 @@ impl CostLine {
     }
 }
 
-/// The least-squares line through `points`; `None` with fewer than two distinct row counts.
+/// The Theil–Sen line through `points`: the median slope over every pair of points with
+/// different row counts, then the median of `seconds − slope × rows`; `None` with fewer
+/// than two distinct row counts.
 pub fn fit(points: &[CostPoint]) -> Option<CostLine> {
-    let n = points.len() as f64;
     let (lo, hi) = (
         points.iter().map(|p| p.rows).min()?,
         points.iter().map(|p| p.rows).max()?,
@@ -65,21 +70,37 @@ pub fn fit(points: &[CostPoint]) -> Option<CostLine> {
     if lo == hi {
         return None;
     }
-    let mean_x = points.iter().map(|p| p.rows as f64).sum::<f64>() / n;
-    let mean_y = points.iter().map(|p| p.seconds_per_epoch).sum::<f64>() / n;
-    let (mut sxy, mut sxx) = (0.0, 0.0);
-    for p in points {
-        let dx = p.rows as f64 - mean_x;
-        sxy += dx * (p.seconds_per_epoch - mean_y);
-        sxx += dx * dx;
+    let mut slopes = Vec::with_capacity(points.len() * points.len() / 2);
+    for (i, a) in points.iter().enumerate() {
+        for b in &points[i + 1..] {
+            if a.rows != b.rows {
+                let run = b.rows as f64 - a.rows as f64;
+                slopes.push((b.seconds_per_epoch - a.seconds_per_epoch) / run);
+            }
+        }
     }
-    let per_row = sxy / sxx;
+    let per_row = median(&mut slopes)?;
+    let mut intercepts: Vec<f64> = points
+        .iter()
+        .map(|p| p.seconds_per_epoch - per_row * p.rows as f64)
+        .collect();
     Some(CostLine {
-        intercept: mean_y - per_row * mean_x,
+        intercept: median(&mut intercepts)?,
         per_row,
         refits: points.len(),
         rows_range: (lo, hi),
     })
+}
+
+/// The median of `values` (the mean of the middle two for an even count); `None` if empty.
+fn median(values: &mut [f64]) -> Option<f64> {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(values[n / 2]),
+        _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
+    }
 }
 
 #[cfg(test)]
@@ -109,11 +130,29 @@ mod tests {
     }
 
     #[test]
-    fn least_squares_splits_the_difference() {
-        // (0, 0), (10, 1), (10, 3): slope 0.2, through the means (20/3, 4/3).
-        let line = fit(&[point(0, 0.0), point(10, 1.0), point(10, 3.0)]).expect("fits");
+    fn points_slowed_by_load_do_not_move_the_line() {
+        // 1 ms + 20 µs per row, and three of ten refits run 5× slower (a build beside them).
+        let points: Vec<CostPoint> = (1u64..=10)
+            .map(|k| {
+                let rows = 100 * k;
+                let idle = 0.001 + 20e-6 * rows as f64;
+                point(rows, if k % 3 == 0 { 5.0 * idle } else { idle })
+            })
+            .collect();
+        let line = fit(&points).expect("fits");
+        assert!((line.per_row - 20e-6).abs() < 1e-12, "{line:?}");
+        assert!((line.intercept - 0.001).abs() < 1e-9, "{line:?}");
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_middle_pair_s_mean() {
+        // Pairs (0,0)-(10,1): 0.1, (0,0)-(20,4): 0.2, (10,1)-(20,4): 0.3 → 0.2; intercepts
+        // 0, -1, 0 → 0.
+        let line = fit(&[point(0, 0.0), point(10, 1.0), point(20, 4.0)]).expect("fits");
         assert!((line.per_row - 0.2).abs() < 1e-12, "{line:?}");
         assert!(line.intercept.abs() < 1e-12, "{line:?}");
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(&mut []), None);
     }
 
     #[test]
