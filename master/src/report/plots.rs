@@ -241,12 +241,7 @@ fn draw_coverage<DB: DrawingBackend>(
         (top, Some(bottom))
     };
 
-    let mut chart = ChartBuilder::on(&top)
-        .margin(14)
-        .margin_right(28)
-        .x_label_area_size(52)
-        .y_label_area_size(72)
-        .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+    let mut chart = xy_chart(&top, x_max, y_max)?;
     chart
         .configure_mesh()
         .x_desc("evaluations (cumulative)")
@@ -325,6 +320,24 @@ fn draw_coverage<DB: DrawingBackend>(
     root.present()
 }
 
+/// A chart of `f64` by `f64` axes.
+type XyChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The coverage and refit-cost figures' axes: `0..x_max` by `0..y_max`, with their margins
+/// and label areas.
+fn xy_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    x_max: f64,
+    y_max: f64,
+) -> Result<XyChart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    ChartBuilder::on(area)
+        .margin(14)
+        .margin_right(28)
+        .x_label_area_size(52)
+        .y_label_area_size(72)
+        .build_cartesian_2d(0f64..x_max, 0f64..y_max)
+}
+
 fn draw_refit_cost<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
@@ -340,12 +353,7 @@ fn draw_refit_cost<DB: DrawingBackend>(
         .map(|p| 1e3 * p.seconds_per_epoch)
         .fold(1e-3, f64::max)
         * 1.1;
-    let mut chart = ChartBuilder::on(&inner)
-        .margin(14)
-        .margin_right(28)
-        .x_label_area_size(52)
-        .y_label_area_size(72)
-        .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+    let mut chart = xy_chart(&inner, x_max, y_max)?;
     chart
         .configure_mesh()
         .x_desc("policies in the training set")
