@@ -404,33 +404,17 @@ static TABLE: &[Entry] = &[
         ]),
     },
     Entry {
-        doc: "poms-master run --env striker2d --algo dde --seed S --evals 50000 --ae-schedule fast --out results/striker-fast/striker2d-dde-seedS",
-        how: How::Run(&[wait(
-            &[
-                ("--seed S", "--seed 1"),
-                ("--evals 50000", small!("150")),
-                ("seedS", "seed1"),
-            ],
-            &[
-                Stdout("done: 150 evaluations"),
-                FileHas(
-                    "results/striker-fast/striker2d-dde-seed1/spec.toml",
-                    "schedule = \"fast\"",
-                ),
-            ],
-        )]),
-    },
-    Entry {
-        // In the test's folder: docs/results/striker there, not the repository's.
-        doc: "poms-master report results/striker results/striker-fast --out docs/results/striker",
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/striker --out docs/results/striker",
         how: How::Run(&[wait(
             &[],
             &[
-                Stdout("report of 9 runs written to docs/results/striker"),
-                FileHas("docs/results/striker/report.md", "dde"),
+                Stdout("report of 24 runs written to docs/results/striker"),
+                FileHas("docs/results/striker/report.md", "| poms † | 3 | 50000 |"),
                 Png("docs/results/striker/coverage-striker2d.png"),
             ],
-        )]),
+        )
+        .prepare(copy_kept_striker_runs)]),
     },
     Entry {
         // The repository's kept run data, copied into the test's folder, is reported there.
@@ -1225,9 +1209,19 @@ fn copy_env_example(dir: &Path) {
 /// The repository's `docs/results/runs/kicker/` (spec, coverage, archive and timing of
 /// each run), copied into the test's folder.
 fn copy_kept_kicker_runs(dir: &Path) {
-    let from = workspace_root().join("docs/results/runs/kicker");
-    let to = dir.join("docs/results/runs/kicker");
-    let runs = std::fs::read_dir(&from).expect("docs/results/runs/kicker");
+    copy_kept_runs(dir, "kicker");
+}
+
+fn copy_kept_striker_runs(dir: &Path) {
+    copy_kept_runs(dir, "striker");
+}
+
+/// Copies the repository's `docs/results/runs/SET/` into the test's folder, so a report
+/// command from the docs runs on the kept data without writing into the repository.
+fn copy_kept_runs(dir: &Path, set: &str) {
+    let from = workspace_root().join("docs/results/runs").join(set);
+    let to = dir.join("docs/results/runs").join(set);
+    let runs = std::fs::read_dir(&from).expect("the kept runs' folder");
     for run in runs {
         let run = run.expect("a run folder").path();
         let into = to.join(run.file_name().expect("a folder name"));
