@@ -414,7 +414,7 @@ static TABLE: &[Entry] = &[
                 Png("docs/results/striker/coverage-striker2d.png"),
             ],
         )
-        .prepare(copy_kept_striker_runs)]),
+        .prepare(|dir| copy_kept_runs(dir, "striker"))]),
     },
     Entry {
         // The repository's kept run data, copied into the test's folder, is reported there.
@@ -427,7 +427,7 @@ static TABLE: &[Entry] = &[
                 Png("docs/results/kicker/coverage-bipedal-kicker.png"),
             ],
         )
-        .prepare(copy_kept_kicker_runs)]),
+        .prepare(|dir| copy_kept_runs(dir, "kicker"))]),
     },
     // ---- README.md, docs/deployment.md: the token -------------------------------------
     Entry {
@@ -1206,18 +1206,9 @@ fn copy_env_example(dir: &Path) {
     .expect("copy deploy/poms.env.example");
 }
 
-/// The repository's `docs/results/runs/kicker/` (spec, coverage, archive and timing of
-/// each run), copied into the test's folder.
-fn copy_kept_kicker_runs(dir: &Path) {
-    copy_kept_runs(dir, "kicker");
-}
-
-fn copy_kept_striker_runs(dir: &Path) {
-    copy_kept_runs(dir, "striker");
-}
-
-/// Copies the repository's `docs/results/runs/SET/` into the test's folder, so a report
-/// command from the docs runs on the kept data without writing into the repository.
+/// Copies the repository's `docs/results/runs/SET/` (spec, coverage, archive and timing of
+/// each run) into the test's folder, so a report command from the docs runs on the kept
+/// data without writing into the repository.
 fn copy_kept_runs(dir: &Path, set: &str) {
     let from = workspace_root().join("docs/results/runs").join(set);
     let to = dir.join("docs/results/runs").join(set);
