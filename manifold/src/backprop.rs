@@ -64,12 +64,16 @@ fn elu(pre: &Array2<f32>) -> (Array2<f32>, Array2<f32>) {
 }
 
 /// The gradient through burn's ELU: `mask_where`'s two branches (zeros where the mask does
-/// not pick them), the `exp` branch multiplied by `exp(x)`, the two contributions summed.
+/// not pick them), the `exp` branch multiplied by `exp(x)`, the two contributions summed,
+/// except that where `x > 0` the unpicked branch's zero is added as a zero rather than
+/// multiplied by `exp(x)`. burn multiplies it, and once `x` passes ~88.7 `exp(x)` is
+/// infinite in f32 and `0 · ∞` is NaN: the whole model is NaN after the next step (a
+/// Bipedal-Kicker PoMS-no-jacobian refit at 200,000 evaluations went so at epoch 90).
+/// Wherever `exp(x)` is finite both give the same bits (`g + 0` and `0 + g · e`).
 fn elu_backward(grad: &Array2<f32>, pre: &Array2<f32>, exp: &Array2<f32>) -> Array2<f32> {
     let mut out = grad.clone();
     for (((o, g), x), e) in out.iter_mut().zip(grad).zip(pre).zip(exp) {
-        let (kept, through_exp) = if *x <= 0.0 { (0.0, *g) } else { (*g, 0.0) };
-        *o = kept + (through_exp * 1.0) * *e;
+        *o = if *x <= 0.0 { 0.0 + *g * *e } else { *g + 0.0 };
     }
     out
 }

@@ -117,7 +117,8 @@ pub enum TrainingSet {
 /// What a refit did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainReport {
-    /// Epochs run.
+    /// Epochs run (one whose loss overflowed included: it was undone, and its loss, not
+    /// finite, ends the curves).
     pub epochs: u64,
     /// Mean per-policy squared reconstruction error ‖θ − θ̂‖² on the held-out set after
     /// the last epoch.
@@ -552,6 +553,8 @@ pub fn train_resumable(
     std::thread::scope(|scope| {
         let helper = Helper::start_on(scope, cores.take_spare());
         while !progress.finished && progress.epochs < config.max_epochs {
+            // The weights this epoch starts from, kept in case it overflows (below).
+            let before = Arc::clone(&progress.layers);
             shuffle(&mut progress.train_rows, rng);
             let mut epoch_loss = 0.0;
             for batch in progress.train_rows.chunks(config.batch_size.max(1)) {
@@ -582,6 +585,13 @@ pub fn train_resumable(
                     &progress.layers,
                     &test,
                 )));
+            }
+            if !epoch_mean.is_finite() || progress.curve.last().is_some_and(|l| !l.is_finite()) {
+                // An overflow: this epoch's updates are not numbers, and every later one
+                // would stay so. The refit ends with the weights the epoch started from;
+                // its curves end on the loss that is not finite, which says why.
+                progress.layers = before;
+                break;
             }
             let heard = on_epoch(EpochProgress {
                 epoch: progress.epochs,
@@ -622,12 +632,12 @@ pub fn train_resumable(
     let [enc_hidden, enc_latent, dec_hidden, dec_out] =
         Arc::try_unwrap(layers).unwrap_or_else(|shared| (*shared).clone());
     let trained = Autoencoder::from_layers(enc_hidden, enc_latent, dec_hidden, dec_out);
+    let last_finite = |losses: &[f64]| losses.iter().rev().copied().find(|l| l.is_finite());
     let report = TrainReport {
         epochs,
-        test_loss: curve
-            .last()
-            .or(train_curve.last())
-            .copied()
+        // The loss of the weights returned: an epoch that overflowed was undone.
+        test_loss: last_finite(&curve)
+            .or_else(|| last_finite(&train_curve))
             .unwrap_or(f64::NAN),
         test_curve: curve,
         train_curve,
@@ -894,6 +904,40 @@ pub(crate) mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_pre_activation_past_exp_overflow_keeps_the_gradients_finite() {
+        // Inputs of 10 through unit weights: every hidden pre-activation is 10 · P = 600,
+        // far past f32's exp overflow (~88.7), where burn's ELU gradient is 0 · ∞ = NaN.
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(4, Stream::Manifold));
+        let mut layers = layers_of(&ae);
+        layers[0].weight.iter_mut().for_each(|w| *w = 1.0);
+        let x = rows_array(&[vec![10.0; 60], vec![-0.5; 60]], &[0, 1]);
+        let (loss, gradients) = crate::backprop::loss_and_gradients(&layers, x.view());
+        assert!(loss.is_finite(), "loss {loss}");
+        for (i, tensor) in gradients.iter().enumerate() {
+            assert!(tensor.iter().all(|g| g.is_finite()), "tensor {i}");
+        }
+    }
+
+    #[test]
+    fn a_refit_whose_loss_overflows_ends_with_the_weights_from_before() {
+        // A row whose squared error passes f32's range (~3.4e38): the first epoch's loss
+        // is infinite, so nothing of it is kept.
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(5, Stream::Manifold));
+        let mut rows = planted_manifold(40, 20);
+        rows[3] = vec![3.0e19; 60];
+        let config = TrainConfig {
+            test_share: 0.0,
+            ..schedule(1e-3, 50)
+        };
+        let (trained, report) = train(&ae, &rows, &config, &mut stream(6, Stream::Manifold));
+        assert_eq!(report.epochs, 1);
+        assert!(report.train_curve.iter().all(|l| !l.is_finite()));
+        assert!(report.test_loss.is_nan(), "no epoch of it stood");
+        assert_eq!(trained.flat_weights(), ae.flat_weights());
+        assert!(trained.flat_weights().iter().all(|w| w.is_finite()));
     }
 
     #[test]

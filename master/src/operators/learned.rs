@@ -278,6 +278,15 @@ impl LearnedManifold {
                 train_resumable(&current, data, &config, rng, &mut on_epoch, resume)
             }
         };
+        let last = [report.train_curve.last(), report.test_curve.last()];
+        if last.into_iter().flatten().any(|loss| !loss.is_finite()) {
+            tracing::warn!(
+                epoch = report.epochs,
+                rows = data.len(),
+                "the refit's loss overflowed: it ended at this epoch, with the weights from \
+                 before it"
+            );
+        }
         let detail = RefitDetail {
             train_curve: report.train_curve.iter().map(|v| *v as f32).collect(),
             test_curve: report.test_curve.iter().map(|v| *v as f32).collect(),
