@@ -18,6 +18,8 @@ use crate::log::{LOG_FILE, LogError, LogOptions, LogWriter};
 use crate::operators::Candidate;
 use crate::output::{ArchiveFiles, CoverageCsv, write_archive};
 
+pub mod budget;
+
 /// Why a results folder could not be prepared or completed.
 #[derive(Debug, thiserror::Error)]
 pub enum ResultsError {
@@ -45,8 +47,18 @@ pub enum ResultsError {
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     /// Resuming was asked of a run that already finished.
-    #[error("{0} holds a finished run (its archive export is written); there is nothing to resume")]
+    #[error(
+        "{0} holds a finished run (its archive export is written); there is nothing to \
+         resume: add --evals N to carry it on to a larger budget"
+    )]
     Finished(PathBuf),
+    /// A finished run's budget cannot change: it kept no checkpoint.
+    #[error(
+        "{0} holds a finished run but no checkpoint to carry it on from (earlier builds of \
+         poms-master removed it at the end of a run); run it again with the new budget in \
+         another folder"
+    )]
+    NoCheckpoint(PathBuf),
     /// Another process is running an experiment in the folder.
     #[error(
         "{0} is in use by another poms-master (a run, a resume or a served experiment); \
@@ -210,6 +222,18 @@ fn parse_spec(spec_path: &Path, spec_text: &str) -> Result<ExperimentSpec, Resul
     Ok(spec)
 }
 
+/// Reads `dir`'s checkpoint for `spec`: a checkpoint holds about an archive, the model
+/// and the training set, and anything much larger is not one of this spec's and is not
+/// read into memory.
+fn read_checkpoint(dir: &Path, spec: &ExperimentSpec) -> Result<v1::Checkpoint, CheckpointError> {
+    let cost = spec.cost();
+    let most = cost
+        .checkpoint
+        .saturating_add(cost.model)
+        .saturating_add(16 << 20);
+    checkpoint::read_bounded(dir, most)
+}
+
 /// Forwards each iteration to every observer in turn.
 #[derive(Default)]
 pub struct Fanout<'a>(pub Vec<&'a mut dyn Observer>);
@@ -311,6 +335,8 @@ fn start_into(
 pub struct Interrupted {
     /// The experiment as it stood at its last checkpoint (fresh without one).
     pub experiment: Experiment,
+    /// `spec.toml` as the folder holds it: what later checkpoints and the log record.
+    spec_text: String,
     /// `None` when the run stopped before its first checkpoint: it starts over, which ends
     /// in the same files since a run is a pure function of its spec.
     checkpoint: Option<v1::Checkpoint>,
@@ -319,6 +345,7 @@ pub struct Interrupted {
 impl Interrupted {
     /// Reads `dir/spec.toml` and `dir/checkpoint.pb` and restores the experiment; without
     /// a checkpoint (stopped during the initial population) it starts from the beginning.
+    /// The checkpoint's spec must be the folder's, its budget aside (see [`budget`]).
     pub fn load(dir: &Path) -> Result<Self, ResultsError> {
         if ArchiveFiles::in_dir(dir).csv.exists() {
             return Err(ResultsError::Finished(dir.to_owned()));
@@ -326,34 +353,22 @@ impl Interrupted {
         let spec_path = dir.join(SPEC_FILE);
         let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
         let spec = parse_spec(&spec_path, &spec_text)?;
-        // A checkpoint holds about an archive, the model and the training set; anything
-        // much larger is not one of this spec's and is not read into memory.
-        let cost = spec.cost();
-        let most = cost
-            .checkpoint
-            .saturating_add(cost.model)
-            .saturating_add(16 << 20);
-        let checkpoint = match checkpoint::read_bounded(dir, most) {
+        let checkpoint = match read_checkpoint(dir, &spec) {
             Ok(checkpoint) => checkpoint,
             Err(CheckpointError::Missing(_)) => {
                 return Ok(Self {
                     experiment: Experiment::new(spec).map_err(DriverError::from)?,
+                    spec_text,
                     checkpoint: None,
                 });
             }
             Err(error) => return Err(error.into()),
         };
-        if checkpoint.spec_toml != spec_text {
-            return Err(ResultsError::Spec {
-                path: spec_path,
-                problem: "it was changed after the checkpoint was written; put the original \
-                          back or start a new run"
-                    .into(),
-            });
-        }
+        budget::check_same_run(&spec_path, &spec, &spec_text, &checkpoint)?;
         let experiment = Experiment::restore(spec, &checkpoint)?;
         Ok(Self {
             experiment,
+            spec_text,
             checkpoint: Some(checkpoint),
         })
     }
@@ -401,9 +416,10 @@ pub fn resume_into(
     let log = LogWriter::resume(
         &dir.join(LOG_FILE),
         interrupted.experiment.spec(),
+        &interrupted.spec_text,
         &position,
     )?;
-    let spec_text = saved.spec_toml.clone();
+    let spec_text = interrupted.spec_text.clone();
     drive(
         &mut interrupted.experiment,
         evaluator,
@@ -465,8 +481,8 @@ fn drive(
     finished?;
     let files = ArchiveFiles::in_dir(dir);
     write_archive(experiment.archive(), &files).map_err(io(&files.csv))?;
-    checkpoint::remove(dir)?;
-    refit_file::remove(dir)?;
+    // The last checkpoint and the snapshot of the refit after it stay: with them the
+    // finished run can be carried on to a larger budget (see [`budget`]).
     Ok(())
 }
 

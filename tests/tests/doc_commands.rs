@@ -206,7 +206,20 @@ static TABLE: &[Entry] = &[
                 Stdout("resuming"),
                 Stdout("done: 400 evaluations"),
                 File("results/kicker-s3/archive.csv"),
-                Missing("results/kicker-s3/checkpoint.pb"),
+                // Kept, for the larger budget below.
+                File("results/kicker-s3/checkpoint.pb"),
+            ],
+        )]),
+    },
+    Entry {
+        doc: "poms-master run --resume results/kicker-s3 --evals 500000",
+        how: How::Run(&[wait(
+            &[("--evals 500000", "--evals 500")],
+            &[
+                Stdout("budget 400 -> 500 evaluations, going on from the checkpoint at 350"),
+                Stdout("done: 500 evaluations"),
+                FileHas("results/kicker-s3/spec.toml", "evals = 500"),
+                File("results/kicker-s3/archive.csv"),
             ],
         )]),
     },

@@ -48,8 +48,8 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     args.extend(["--threads", "2", "--out", &reference_arg]);
     master(&args);
     assert!(
-        !reference.join("checkpoint.pb").exists(),
-        "a finished run keeps no checkpoint"
+        reference.join("checkpoint.pb").is_file(),
+        "a finished run keeps its last checkpoint, to be carried on from"
     );
 
     let mut args = vec!["run"];
@@ -87,7 +87,6 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     assert!(stdout.contains("resuming"), "{stdout}");
     assert!(stdout.contains("done: 4000 evaluations"), "{stdout}");
     assert_same_results(&reference, &interrupted);
-    assert!(!interrupted.join("checkpoint.pb").exists());
 
     // The continued log rebuilds the same files, every evaluation id once, in order.
     let log = interrupted.join("log.mcap");

@@ -45,8 +45,8 @@ fn a_run_killed_during_a_refit_continues_the_refit_and_ends_as_the_uninterrupted
     let spec = spec();
     master(&run_args(&spec, &reference_arg));
     assert!(
-        !reference.join("refit.pb").exists(),
-        "a finished run keeps no refit snapshot"
+        finished_snapshot(&reference),
+        "a finished run keeps the snapshot of its last refit, finished"
     );
 
     // A snapshot after every epoch, so that the first one appears at once.
@@ -88,8 +88,16 @@ fn a_run_killed_during_a_refit_continues_the_refit_and_ends_as_the_uninterrupted
     );
     assert_same_results(&reference, &interrupted);
     assert!(
-        !snapshot_file.exists(),
-        "the finished run removed its snapshot"
+        finished_snapshot(&interrupted),
+        "the snapshot left is of a finished refit"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Whether `dir/refit.pb` is a whole snapshot of a refit that ran to its end.
+fn finished_snapshot(dir: &std::path::Path) -> bool {
+    std::fs::read(dir.join("refit.pb"))
+        .ok()
+        .and_then(|bytes| v1::RefitSnapshot::decode(bytes.as_slice()).ok())
+        .is_some_and(|snapshot| snapshot.finished)
 }

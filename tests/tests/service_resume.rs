@@ -35,7 +35,6 @@ fn a_restarted_master_resumes_its_interrupted_experiment() {
     let (done, last) = watch(&restarted.url, &id, &[]);
     assert!(done, "the resumed experiment did not finish: {last}");
     assert_same_results(&embedded, &folder);
-    assert!(!folder.join("checkpoint.pb").exists());
     let (stopped, _) = worker.terminate();
     assert!(stopped);
     std::fs::remove_dir_all(&dir).ok();

@@ -83,7 +83,11 @@ pub fn write(dir: &Path, checkpoint: &v1::Checkpoint) -> Result<(), CheckpointEr
 }
 
 /// Writes `bytes` to `dir/name` through a temporary file, `fsync` and `rename`.
-fn write_atomically(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), CheckpointError> {
+pub(crate) fn write_atomically(
+    dir: &Path,
+    name: &str,
+    bytes: &[u8],
+) -> Result<(), CheckpointError> {
     let path = dir.join(name);
     let temporary = dir.join(format!("{name}.tmp"));
     let io = |path: &Path| {
@@ -146,7 +150,7 @@ pub fn read_bounded(dir: &Path, most: u64) -> Result<v1::Checkpoint, CheckpointE
     Ok(checkpoint)
 }
 
-/// Removes the checkpoint of a finished run (it is a copy of the final archive).
+/// Removes a run's checkpoint (a served run going back to its start).
 pub fn remove(dir: &Path) -> Result<(), CheckpointError> {
     remove_file(&path_in(dir))
 }

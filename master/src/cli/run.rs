@@ -33,7 +33,8 @@ pub struct RunArgs {
     #[arg(long)]
     log_all_params: bool,
     /// Continue the interrupted run in this results folder from its last checkpoint (its
-    /// spec, log options and files are the folder's own; no spec flags).
+    /// spec, log options and files are the folder's own; of the spec flags only --evals,
+    /// which carries the run, finished or not, on to that budget).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "overwrite", "log_all_params"])]
     resume: Option<PathBuf>,
     #[command(flatten)]
@@ -69,10 +70,25 @@ pub fn limit_refit_cores(threads: usize) {
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     limit_refit_cores(args.threads);
     if let Some(dir) = &args.resume {
-        if args.spec.any_given() {
+        if args.spec.any_given_but_evals() {
             anyhow::bail!(
-                "--resume takes the spec from {}/spec.toml; drop the spec flags",
+                "--resume takes the spec from {}/spec.toml; drop the spec flags (all but \
+                 --evals, which sets a new budget)",
                 dir.display()
+            );
+        }
+        if let Some(evals) = args.spec.evals()
+            && let Some(change) = results::budget::set_budget(dir, evals)?
+        {
+            println!(
+                "{}: budget {} -> {} evaluations{}",
+                dir.display(),
+                change.from,
+                change.to,
+                change
+                    .checkpoint_at
+                    .map(|at| format!(", going on from the checkpoint at {at}"))
+                    .unwrap_or_default()
             );
         }
         let done = resume(dir, args.threads, args.memory.budget())?;

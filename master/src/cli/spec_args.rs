@@ -84,13 +84,17 @@ pub struct SpecArgs {
 }
 
 impl SpecArgs {
-    /// Whether any flag describing the spec was given.
-    pub fn any_given(&self) -> bool {
+    /// The budget given with `--evals`, if any.
+    pub fn evals(&self) -> Option<u64> {
+        self.evals
+    }
+
+    /// Whether any flag describing the spec other than `--evals` was given.
+    pub fn any_given_but_evals(&self) -> bool {
         self.preset.is_some()
             || self.config.is_some()
             || self.env.is_some()
             || self.algo.is_some()
-            || self.evals.is_some()
             || self.seed.is_some()
             || self.task_seed.is_some()
             || self.initial_population.is_some()

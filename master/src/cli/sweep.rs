@@ -7,8 +7,9 @@
 //! `coverage.csv` whose last row reaches the budget and an archive export that reads back
 //! with as many elites as that row's `filled`) is skipped; a partial one (interrupted run)
 //! is resumed from its last checkpoint when it has one of the same spec, and re-run from
-//! scratch otherwise. A finished run of a *different* spec stops the sweep rather than
-//! being overwritten.
+//! scratch otherwise. A run of the same spec but a smaller budget, finished or not, is
+//! carried on to the sweep's budget from its last checkpoint. A finished run of any other
+//! spec stops the sweep rather than being overwritten.
 
 use std::path::{Path, PathBuf};
 
@@ -20,6 +21,8 @@ use poms_master::cost::{default_memory_budget, parse_bytes};
 use poms_master::report::runs::{Completeness, completeness};
 
 use poms_master::log::LogOptions;
+use poms_master::output::ArchiveFiles;
+use poms_master::results::budget::{BudgetChange, set_budget};
 
 use super::run::{execute, resume};
 
@@ -217,7 +220,26 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
                 continue;
             }
             Completeness::Partial(reason) => {
-                if has_checkpoint_of(&dir, &spec) {
+                if let Some(change) = carry_on(&dir, &spec)? {
+                    println!(
+                        "{label}: {} at {} evaluations, carried on to {} from {}",
+                        if change.finished {
+                            "finished"
+                        } else {
+                            "stopped"
+                        },
+                        change.from,
+                        change.to,
+                        change.checkpoint_at.map_or_else(
+                            || "its start".to_owned(),
+                            |at| format!("its checkpoint at {at}")
+                        )
+                    );
+                }
+                // An archive export beside a curve that does not match it is a damaged
+                // finished run: it is run again rather than trusted.
+                let damaged = ArchiveFiles::in_dir(&dir).csv.exists();
+                if !damaged && has_checkpoint_of(&dir, &spec) {
                     println!("{label}: partial run ({reason}), resuming from its checkpoint");
                     let done = resume(&dir, args.threads, args.budget())
                         .with_context(|| format!("resuming {}", dir.display()))?;
@@ -265,12 +287,44 @@ fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Whether `dir/spec.toml` reads as `spec`.
-fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
+/// When `dir` holds a run of `spec` but for its budget, sets the folder's budget to
+/// `spec`'s so that it is resumed rather than run again (see
+/// [`poms_master::results::budget`]); a finished run that cannot be carried on stops the
+/// sweep rather than being overwritten.
+fn carry_on(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<Option<BudgetChange>> {
+    let Some(theirs) = read_folder_spec(dir) else {
+        return Ok(None);
+    };
+    let mut budget_aside = theirs.clone();
+    budget_aside.evals = spec.evals;
+    if theirs == *spec {
+        return Ok(None);
+    }
+    if budget_aside != *spec {
+        if ArchiveFiles::in_dir(dir).csv.exists() {
+            check_same_spec(dir, spec)?;
+        }
+        return Ok(None);
+    }
+    set_budget(dir, spec.evals).with_context(|| {
+        format!(
+            "carrying the run in {} on to {} evaluations",
+            dir.display(),
+            spec.evals
+        )
+    })
+}
+
+/// `dir/spec.toml`, if it reads as a spec.
+fn read_folder_spec(dir: &Path) -> Option<ExperimentSpec> {
     std::fs::read_to_string(dir.join("spec.toml"))
         .ok()
         .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
-        .is_some_and(|theirs| theirs == *spec)
+}
+
+/// Whether `dir/spec.toml` reads as `spec`.
+fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
+    read_folder_spec(dir).is_some_and(|theirs| theirs == *spec)
 }
 
 /// Whether `dir` holds a checkpoint of an interrupted run of `spec`.
@@ -367,7 +421,8 @@ mod tests {
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
 
-        // An interrupted run (no archive export yet) is re-run, and to the same result.
+        // An interrupted run (no archive export yet) is resumed from the checkpoint the
+        // finished run kept, and to the same result.
         std::fs::remove_file(out.join("striker2d-mape-iso-seed1").join("archive.csv"))
             .expect("remove");
         let third = run_sweep(&args()).expect("third sweep");
@@ -376,13 +431,13 @@ mod tests {
             Tally {
                 ran: 0,
                 skipped: 3,
-                rerun: 1,
-                resumed: 0
+                rerun: 0,
+                resumed: 1
             }
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
 
-        // A coverage curve cut short is partial too.
+        // A coverage curve cut short beside an archive export is a damaged run: run again.
         let other = out.join("striker2d-ps-uniform-seed2").join("coverage.csv");
         let text = std::fs::read_to_string(&other).expect("coverage");
         let cut: Vec<&str> = text.lines().take(2).collect();
@@ -396,6 +451,69 @@ mod tests {
                 rerun: 1,
                 resumed: 0
             }
+        );
+    }
+
+    #[test]
+    fn a_sweep_with_a_larger_budget_carries_finished_runs_on_and_never_deletes_one() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let args = |out: &Path, evals: &str| {
+            let out = out.to_string_lossy().into_owned();
+            Wrapper::parse_from([
+                "sweep",
+                "--algos",
+                "mape-iso",
+                "--seeds",
+                "1..2",
+                "--evals",
+                evals,
+                "--initial-population",
+                "100",
+                "--batch-size",
+                "50",
+                "--iterations-per-loop",
+                "2",
+                "--threads",
+                "2",
+                "--out",
+                &out,
+            ])
+            .sweep
+        };
+        let (carried, fresh) = (dir.path().join("carried"), dir.path().join("fresh"));
+        run_sweep(&args(&carried, "330")).expect("short sweep");
+        let tally = run_sweep(&args(&carried, "500")).expect("carried on");
+        assert_eq!(
+            tally,
+            Tally {
+                ran: 0,
+                skipped: 0,
+                rerun: 0,
+                resumed: 2
+            }
+        );
+        run_sweep(&args(&fresh, "500")).expect("fresh sweep");
+        for run in ["striker2d-mape-iso-seed1", "striker2d-mape-iso-seed2"] {
+            for file in [
+                "spec.toml",
+                "coverage.csv",
+                "archive.csv",
+                "archive_params.f32",
+            ] {
+                let read = |root: &Path| std::fs::read(root.join(run).join(file)).expect(file);
+                assert!(read(&carried) == read(&fresh), "{run}/{file}");
+            }
+        }
+
+        // A finished run with no checkpoint to go on from stops the sweep, untouched.
+        let seed1 = carried.join("striker2d-mape-iso-seed1");
+        poms_master::checkpoint::remove(&seed1).expect("removed");
+        let archive = std::fs::read(seed1.join("archive.csv")).expect("archive");
+        let error = run_sweep(&args(&carried, "600")).expect_err("refused");
+        assert!(format!("{error:#}").contains("no checkpoint"), "{error:#}");
+        assert_eq!(
+            std::fs::read(seed1.join("archive.csv")).expect("kept"),
+            archive
         );
     }
 }

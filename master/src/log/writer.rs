@@ -12,6 +12,7 @@ use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions, Writer};
 use poms_envs::{Evaluation, Status};
 use poms_proto::v1;
+use prost::Message as _;
 
 use super::reader::{Flow, RawMessage, stream_raw};
 use super::{LogError, topics};
@@ -130,13 +131,15 @@ impl LogWriter {
     /// the checkpoint counted (`position`) are copied, with their original times and
     /// sequence numbers, into a new file that then replaces the old one, and writing goes
     /// on from there. Messages written after the checkpoint (the loop that was cut short)
-    /// are dropped: the resumed run writes them again.
+    /// are dropped: the resumed run writes them again. The spec record is given
+    /// `spec_toml`, the folder's spec now (a run carried on to a larger budget).
     pub fn resume(
         path: &Path,
         spec: &ExperimentSpec,
+        spec_toml: &str,
         position: &v1::LogPosition,
     ) -> Result<Self, LogError> {
-        let file = LogFile::resume(path, spec, position)?;
+        let file = LogFile::resume(path, spec, spec_toml, position)?;
         // The checkpoint is a file: an elapsed time that is no duration (negative,
         // infinite, NaN, beyond `Duration`) restarts the clock rather than panicking.
         let opened = Duration::try_from_secs_f64(position.elapsed_seconds)
@@ -281,6 +284,7 @@ impl LogFile {
     fn resume(
         path: &Path,
         spec: &ExperimentSpec,
+        spec_toml: &str,
         position: &v1::LogPosition,
     ) -> Result<Self, LogError> {
         let io = |path: &Path| {
@@ -310,7 +314,19 @@ impl LogFile {
                     channel_id: channel.id,
                     ..*raw.header
                 };
-                log.writer.write_to_known_channel(&header, raw.data)?;
+                let respecified = (raw.topic == topics::SPEC)
+                    .then(|| v1::ExperimentSpecRecord::decode(raw.data).ok())
+                    .flatten()
+                    .filter(|record| record.spec_toml != spec_toml)
+                    .map(|record| {
+                        v1::ExperimentSpecRecord {
+                            spec_toml: spec_toml.to_owned(),
+                            ..record
+                        }
+                        .encode_to_vec()
+                    });
+                let data = respecified.as_deref().unwrap_or(raw.data);
+                log.writer.write_to_known_channel(&header, data)?;
                 channel.sequence += 1;
                 log.set_channel(raw.topic, channel);
             }
