@@ -432,6 +432,17 @@ pub const RUN_FILES: [&str; 4] = [
     "spec.toml",
 ];
 
+/// `poms-master replay LOG --out OUT`'s standard output (the replay must succeed).
+pub fn replay_stdout(log: &Path, out: &Path) -> String {
+    let replayed = master(&[
+        "replay",
+        &log.to_string_lossy(),
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    String::from_utf8_lossy(&replayed.stdout).into_owned()
+}
+
 /// Asserts two results folders hold byte-identical run outputs.
 pub fn assert_same_results(a: &Path, b: &Path) {
     for file in RUN_FILES {

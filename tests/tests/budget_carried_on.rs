@@ -2,7 +2,9 @@
 //! the files of a run started with that budget, its log replays to them, and a budget
 //! that would throw results away is refused with the folder left as it was.
 
-use poms_tests::{RUN_FILES, assert_same_results, master, master_output, poms_spec, temp_dir};
+use poms_tests::{
+    RUN_FILES, assert_same_results, master, master_output, poms_spec, replay_stdout, temp_dir,
+};
 
 /// PoMS, loops of 4 × 100 after the initial 400: 1,450 ends on a short batch of 50 in
 /// loop 3, whose refit the finished run kept; 2,000 ends loop 4.
@@ -75,13 +77,7 @@ fn a_finished_run_carried_on_ends_as_a_run_of_the_larger_budget() {
     );
     assert_same_results(&reference, &carried);
 
-    let replayed = master(&[
-        "replay",
-        &carried.join("log.mcap").to_string_lossy(),
-        "--out",
-        &dir.join("replayed").to_string_lossy(),
-    ]);
-    let report = String::from_utf8_lossy(&replayed.stdout);
+    let report = replay_stdout(&carried.join("log.mcap"), &dir.join("replayed"));
     assert!(
         report.contains("log complete: 2000 evaluations"),
         "{report}"

@@ -3,7 +3,8 @@
 //! log replays to them with every evaluation in it exactly once.
 
 use poms_tests::{
-    Process, assert_same_results, master, master_output, temp_dir, wait_for_file_lines,
+    Process, assert_same_results, master, master_output, replay_stdout, temp_dir,
+    wait_for_file_lines,
 };
 
 /// PoMS with a small autoencoder: the resumed run must restore trained weights, three
@@ -89,14 +90,7 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     assert_same_results(&reference, &interrupted);
 
     // The continued log rebuilds the same files, every evaluation id once, in order.
-    let log = interrupted.join("log.mcap");
-    let replayed = master(&[
-        "replay",
-        &log.to_string_lossy(),
-        "--out",
-        &dir.join("replayed").to_string_lossy(),
-    ]);
-    let report = String::from_utf8_lossy(&replayed.stdout);
+    let report = replay_stdout(&interrupted.join("log.mcap"), &dir.join("replayed"));
     assert!(
         report.contains("log complete: 4000 evaluations"),
         "{report}"

@@ -80,10 +80,7 @@ pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, Result
     if let Some(at) = checkpoint_at
         && evals < at
     {
-        return Err(refuse(format!(
-            "evals {evals} is below the {at} evaluations of the run's last checkpoint; a run \
-             cannot be carried on to a budget it has passed"
-        )));
+        return Err(refuse(below_checkpoint(evals, at)));
     }
     let wanted_text = toml::to_string(&wanted).map_err(|e| refuse(e.to_string()))?;
     remove_present([files.csv, files.params])?;
@@ -125,13 +122,17 @@ pub(super) fn check_same_run(
         );
     }
     if checkpoint.evaluations > spec.evals {
-        return refuse(format!(
-            "evals {} is below the {} evaluations of the run's last checkpoint; a run cannot \
-             be carried on to a budget it has passed",
-            spec.evals, checkpoint.evaluations
-        ));
+        return refuse(below_checkpoint(spec.evals, checkpoint.evaluations));
     }
     Ok(())
+}
+
+/// Why a budget of `evals` cannot continue a checkpoint taken at `at` evaluations.
+fn below_checkpoint(evals: u64, at: u64) -> String {
+    format!(
+        "evals {evals} is below the {at} evaluations of the run's last checkpoint; a run \
+         cannot be carried on to a budget it has passed"
+    )
 }
 
 #[cfg(test)]
@@ -161,6 +162,14 @@ mod tests {
 
     fn file(dir: &Path, name: &str) -> Vec<u8> {
         std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+    }
+
+    /// The problem of a refused change (a spec error).
+    fn refusal(outcome: Result<Option<BudgetChange>, ResultsError>) -> String {
+        match outcome {
+            Err(ResultsError::Spec { problem, .. }) => problem,
+            other => panic!("{other:?}"),
+        }
     }
 
     const RESULTS: [&str; 4] = [
@@ -212,15 +221,11 @@ mod tests {
         // Interrupted in its last loop: the export is not written yet.
         let files = ArchiveFiles::in_dir(&dir);
         remove_present([files.csv, files.params]).expect("removed");
-        match set_budget(&dir, 500) {
-            Err(ResultsError::Spec { problem, .. }) => {
-                assert!(
-                    problem.contains("evals 500") && problem.contains("550"),
-                    "{problem}"
-                );
-            }
-            other => panic!("{other:?}"),
-        }
+        let problem = refusal(set_budget(&dir, 500));
+        assert!(
+            problem.contains("evals 500") && problem.contains("550"),
+            "{problem}"
+        );
         let change = set_budget(&dir, 600).expect("budget set");
         assert_eq!(change.map(|c| (c.finished, c.to)), Some((false, 600)));
         carry_on(&dir);
@@ -236,21 +241,13 @@ mod tests {
         run(&dir, spec(Algo::MapeIso, 620));
         let before: Vec<Vec<u8>> = RESULTS.iter().map(|name| file(&dir, name)).collect();
         assert_eq!(set_budget(&dir, 620).expect("the same budget"), None);
-        match set_budget(&dir, 600) {
-            Err(ResultsError::Spec { problem, .. }) => {
-                assert!(
-                    problem.contains("evals 600") && problem.contains("620"),
-                    "{problem}"
-                );
-            }
-            other => panic!("{other:?}"),
-        }
-        match set_budget(&dir, 0) {
-            Err(ResultsError::Spec { problem, .. }) => {
-                assert!(problem.contains("evals"), "{problem}");
-            }
-            other => panic!("{other:?}"),
-        }
+        let problem = refusal(set_budget(&dir, 600));
+        assert!(
+            problem.contains("evals 600") && problem.contains("620"),
+            "{problem}"
+        );
+        let problem = refusal(set_budget(&dir, 0));
+        assert!(problem.contains("evals"), "{problem}");
         checkpoint::remove(&dir).expect("removed");
         assert!(matches!(
             set_budget(&dir, 800),
