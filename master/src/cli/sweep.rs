@@ -7,9 +7,9 @@
 //! `coverage.csv` whose last row reaches the budget and an archive export that reads back
 //! with as many elites as that row's `filled`) is skipped; a partial one (interrupted run)
 //! is resumed from its last checkpoint when it has one of the same spec, and re-run from
-//! scratch otherwise. A run of the same spec but a smaller budget, finished or not, is
-//! carried on to the sweep's budget from its last checkpoint. A finished run of any other
-//! spec stops the sweep rather than being overwritten.
+//! scratch otherwise. A run of the same spec but another budget is carried to the sweep's
+//! budget from its last checkpoint (a finished one only to a larger budget). A finished run
+//! of any other spec stops the sweep rather than being overwritten.
 
 use std::path::{Path, PathBuf};
 
