@@ -397,7 +397,16 @@ fn draw_refit_cost<DB: DrawingBackend>(
                 1e3 * line.intercept,
                 1e6 * line.per_row
             ))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], BLACK.mix(0.6)));
+            .legend(|(x, y)| {
+                // Two dashes, as the line is drawn.
+                let dash = |from: i32| {
+                    PathElement::new(
+                        vec![(from, 0), (from + 10, 0)],
+                        BLACK.mix(0.6).stroke_width(2),
+                    )
+                };
+                EmptyElement::at((x, y)) + dash(0) + dash(16)
+            });
     }
     chart
         .configure_series_labels()
