@@ -66,9 +66,6 @@ pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, Result
         Err(CheckpointError::Missing(_)) => return Err(ResultsError::NoCheckpoint(dir.to_owned())),
         Err(error) => return Err(error.into()),
     };
-    if let Some(checkpoint) = &checkpoint {
-        check_same_run(&spec_path, &spec, &text, checkpoint)?;
-    }
     if finished && evals < spec.evals {
         return Err(refuse(format!(
             "evals {evals} is below the {} the run finished with; a smaller budget would \
@@ -76,13 +73,13 @@ pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, Result
             spec.evals
         )));
     }
-    let checkpoint_at = checkpoint.as_ref().map(|c| c.evaluations);
-    if let Some(at) = checkpoint_at
-        && evals < at
-    {
-        return Err(refuse(below_checkpoint(evals, at)));
-    }
     let wanted_text = toml::to_string(&wanted).map_err(|e| refuse(e.to_string()))?;
+    // The check `Interrupted::load` makes of the new spec: the checkpoint is this run's
+    // and the new budget has not been passed.
+    if let Some(checkpoint) = &checkpoint {
+        check_same_run(&spec_path, &wanted, &wanted_text, checkpoint)?;
+    }
+    let checkpoint_at = checkpoint.as_ref().map(|c| c.evaluations);
     remove_present([files.csv, files.params])?;
     checkpoint::write_atomically(dir, SPEC_FILE, wanted_text.as_bytes())?;
     Ok(Some(BudgetChange {
