@@ -29,8 +29,8 @@ pub enum ResultsError {
          interrupted one, or choose another --out"
     )]
     Occupied(PathBuf),
-    /// Writing a file failed.
-    #[error("writing {path}: {source}")]
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
     Io {
         /// The file or folder.
         path: PathBuf,
@@ -59,6 +59,12 @@ pub enum ResultsError {
          another folder"
     )]
     NoCheckpoint(PathBuf),
+    /// The folder has no `spec.toml`, so it holds no run to resume or carry on.
+    #[error(
+        "{0} holds no run (it has no spec.toml); pass the --out folder of an earlier run, \
+         or start a new run there without --resume"
+    )]
+    NotARun(PathBuf),
     /// Another process is running an experiment in the folder.
     #[error(
         "{0} is in use by another poms-master (a run, a resume or a served experiment); \
@@ -205,9 +211,20 @@ fn clear_markers(dir: &Path) -> Result<(), ResultsError> {
 /// The spec in `dir/spec.toml`, parsed and validated (a folder's spec may have been
 /// written by hand, or by an older poms-master with looser bounds).
 pub fn read_spec(dir: &Path) -> Result<ExperimentSpec, ResultsError> {
-    let spec_path = dir.join(SPEC_FILE);
-    let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+    let (spec_path, spec_text) = read_spec_text(dir)?;
     parse_spec(&spec_path, &spec_text)
+}
+
+/// `dir/spec.toml`'s path and text; a folder without one holds no run.
+fn read_spec_text(dir: &Path) -> Result<(PathBuf, String), ResultsError> {
+    let spec_path = dir.join(SPEC_FILE);
+    match std::fs::read_to_string(&spec_path) {
+        Ok(text) => Ok((spec_path, text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Err(ResultsError::NotARun(dir.to_owned()))
+        }
+        Err(e) => Err(io(&spec_path)(e)),
+    }
 }
 
 fn parse_spec(spec_path: &Path, spec_text: &str) -> Result<ExperimentSpec, ResultsError> {
@@ -350,8 +367,7 @@ impl Interrupted {
         if ArchiveFiles::in_dir(dir).csv.exists() {
             return Err(ResultsError::Finished(dir.to_owned()));
         }
-        let spec_path = dir.join(SPEC_FILE);
-        let spec_text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+        let (spec_path, spec_text) = read_spec_text(dir)?;
         let spec = parse_spec(&spec_path, &spec_text)?;
         let checkpoint = match read_checkpoint(dir, &spec) {
             Ok(checkpoint) => checkpoint,
@@ -540,6 +556,19 @@ mod tests {
     fn a_failure_is_kept_with_its_reason_and_a_bad_spec_in_a_folder_is_refused() {
         let temp = tempfile::tempdir().expect("temp dir");
         let dir = temp.path();
+        // A folder that never held a run is named as such, not as a file that is missing.
+        for refused in [
+            read_spec(dir).map(|_| ()),
+            Interrupted::load(dir).map(|_| ()),
+            budget::set_budget(dir, 400).map(|_| ()),
+        ] {
+            match refused {
+                Err(error @ ResultsError::NotARun(_)) => {
+                    assert!(error.to_string().contains("holds no run"), "{error}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
         assert_eq!(failure_in(dir), None);
         mark_failed(dir, "the disk is full\n").expect("marked");
         assert_eq!(failure_in(dir).as_deref(), Some("the disk is full"));

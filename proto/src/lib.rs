@@ -6,7 +6,8 @@
 //!   repeated floats (4 bytes a value, no per-value tags, one copy on each side);
 //! - [`wire`]: `poms.v1` ↔ `poms-envs` conversions and the checks of what arrives;
 //! - [`auth`]: the shared bearer token (its rules, the outgoing interceptor);
-//! - the protocol's bounds, [`MAX_WORKER_CREDIT`] and [`MAX_BATCH_POLICIES`].
+//! - the protocol's bounds, [`MAX_WORKER_CREDIT`] and [`MAX_BATCH_POLICIES`];
+//! - [`error_text`]: an error and its causes on one line, as both binaries print it.
 
 /// Generated `poms.v1` messages and services.
 #[allow(missing_docs, missing_debug_implementations, clippy::all)]
@@ -19,6 +20,7 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/poms_v1_descriptor.bin"));
 
 pub mod auth;
+mod error_text;
 mod packing;
 pub mod wire;
 
@@ -33,4 +35,5 @@ pub const MAX_WORKER_CREDIT: u32 = 16;
 /// (the master's `config::limits`), since a chunk is never larger than its batch. Workers
 /// refuse a batch header above it before allocating anything for it.
 pub const MAX_BATCH_POLICIES: u32 = 100_000;
+pub use error_text::error_text;
 pub use packing::{PackingError, pack_f32, unpack_f32};

@@ -65,7 +65,7 @@ fn main() -> std::process::ExitCode {
     match run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            eprintln!("error: {}", poms_proto::error_text(error.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

@@ -96,7 +96,7 @@ pub fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            eprintln!("error: {}", poms_proto::error_text(error.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

@@ -32,7 +32,7 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
         },
     };
     let summary = build_report(&args.dirs, &args.out, &ReportOptions { heatmap_axes })
-        .with_context(|| format!("writing the report to {}", args.out.display()))?;
+        .with_context(|| format!("no report written to {}", args.out.display()))?;
     for note in &summary.notes {
         eprintln!("note: {note}");
     }

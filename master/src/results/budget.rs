@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 
 use poms_proto::v1;
 
-use super::{ResultsError, SPEC_FILE, io, lock_dir, parse_spec, read_checkpoint, remove_present};
+use super::{
+    ResultsError, SPEC_FILE, lock_dir, parse_spec, read_checkpoint, read_spec_text, remove_present,
+};
 use crate::checkpoint::{self, CheckpointError};
 use crate::config::ExperimentSpec;
 use crate::output::ArchiveFiles;
@@ -45,8 +47,7 @@ pub struct BudgetChange {
 /// atomically after it.
 pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, ResultsError> {
     let _lock = lock_dir(dir)?;
-    let spec_path = dir.join(SPEC_FILE);
-    let text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+    let (spec_path, text) = read_spec_text(dir)?;
     let spec = parse_spec(&spec_path, &text)?;
     if spec.evals == evals {
         return Ok(None);
