@@ -253,6 +253,9 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
                     tally.resumed += 1;
                     continue;
                 }
+                if !damaged {
+                    refuse_checkpointed_other_spec(&dir, &spec)?;
+                }
                 println!("{label}: partial run ({reason}), re-running from scratch");
                 clear_run(&dir)?;
                 tally.rerun += 1;
@@ -281,6 +284,22 @@ fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
     if !holds_spec(dir, spec) {
         bail!(
             "{} holds a finished run of a different spec; remove it or choose another --out",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// An interrupted run of another spec that reached a checkpoint is work the sweep would
+/// throw away: it is left for its owner to resume or remove. (One stopped before its first
+/// checkpoint, or whose spec no longer reads, loses at most its initial population.)
+fn refuse_checkpointed_other_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
+    let checkpointed = poms_master::checkpoint::path_in(dir).exists();
+    if checkpointed && read_folder_spec(dir).is_some_and(|theirs| theirs != *spec) {
+        bail!(
+            "{} holds an interrupted run of a different spec, with a checkpoint; resume it \
+             (`poms-master run --resume {}`), remove it, or choose another --out",
+            dir.display(),
             dir.display()
         );
     }
@@ -452,6 +471,63 @@ mod tests {
                 resumed: 0
             }
         );
+    }
+
+    #[test]
+    fn an_interrupted_run_of_another_spec_with_a_checkpoint_stops_the_sweep_untouched() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("sweep");
+        let out_arg = out.to_string_lossy().into_owned();
+        let args = |sigma: &str| {
+            Wrapper::parse_from([
+                "sweep",
+                "--env",
+                "striker2d",
+                "--algos",
+                "mape-iso",
+                "--seeds",
+                "1",
+                "--evals",
+                "300",
+                "--initial-population",
+                "100",
+                "--batch-size",
+                "50",
+                "--sigma",
+                sigma,
+                "--out",
+                &out_arg,
+            ])
+            .sweep
+        };
+        run_sweep(&args("0.1")).expect("first sweep");
+        let run = out.join("striker2d-mape-iso-seed1");
+        // Interrupted after its last checkpoint: no archive export.
+        std::fs::remove_file(run.join("archive.csv")).expect("remove");
+        let files = |dir: &Path| -> Vec<(String, Vec<u8>)> {
+            let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+                .expect("folder")
+                .filter_map(Result::ok)
+                .filter(|e| e.path().is_file() && e.file_name() != ".lock")
+                .map(|e| {
+                    let bytes = std::fs::read(e.path()).expect("read");
+                    (e.file_name().to_string_lossy().into_owned(), bytes)
+                })
+                .collect();
+            files.sort();
+            files
+        };
+        let before = files(&run);
+        assert!(before.iter().any(|(name, _)| name == "checkpoint.pb"));
+        let error = run_sweep(&args("0.2")).expect_err("refused");
+        assert!(
+            format!("{error:#}").contains("interrupted run of a different spec"),
+            "{error:#}"
+        );
+        assert!(files(&run) == before, "the folder changed");
+        // Its own spec still resumes it.
+        let resumed = run_sweep(&args("0.1")).expect("resumed");
+        assert_eq!(resumed.resumed, 1);
     }
 
     #[test]
