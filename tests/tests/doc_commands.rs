@@ -442,6 +442,22 @@ static TABLE: &[Entry] = &[
         )
         .prepare(|dir| copy_kept_runs(dir, "kicker"))]),
     },
+    Entry {
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/kicker200k --out docs/results/kicker200k --at 42000,82000,122000,162000,200000",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout("written to docs/results/kicker200k"),
+                FileHas(
+                    "docs/results/kicker200k/report.md",
+                    "| ps-uniform | 12.13 (11.73–12.30) | 16.27 (15.39–16.55) |",
+                ),
+                Png("docs/results/kicker200k/coverage-bipedal-kicker.png"),
+            ],
+        )
+        .prepare(|dir| copy_kept_runs(dir, "kicker200k"))]),
+    },
     // ---- README.md, docs/deployment.md: the token -------------------------------------
     Entry {
         doc: "cp deploy/poms.env.example deploy/poms.env",

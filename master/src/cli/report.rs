@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use poms_master::report::at_budgets::MAX_AT;
 use poms_master::report::{ReportOptions, build_report};
 
 /// Flags of `report`.
@@ -19,6 +20,10 @@ pub struct ReportArgs {
     /// Heatmap axes by name, `X,Y` (e.g. puck_x,puck_y); default: each env's last two axes.
     #[arg(long)]
     heatmap_axes: Option<String>,
+    /// Numbers of evaluations to also tabulate coverage at, `N,N,...` (e.g.
+    /// 50000,100000,200000): runs of other budgets, or still running, compared where all got.
+    #[arg(long, value_delimiter = ',')]
+    at: Vec<u64>,
 }
 
 pub fn report(args: ReportArgs) -> anyhow::Result<()> {
@@ -31,7 +36,20 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
             _ => bail!("--heatmap-axes takes two axis names, `X,Y` (got `{text}`)"),
         },
     };
-    let summary = build_report(&args.dirs, &args.out, &ReportOptions { heatmap_axes })
+    let mut at = args.at.clone();
+    at.sort_unstable();
+    at.dedup();
+    if at.first() == Some(&0) {
+        bail!("--at takes numbers of evaluations of at least 1 (got 0)");
+    }
+    if at.len() > MAX_AT {
+        bail!(
+            "--at takes at most {MAX_AT} numbers of evaluations (got {})",
+            at.len()
+        );
+    }
+    let options = ReportOptions { heatmap_axes, at };
+    let summary = build_report(&args.dirs, &args.out, &options)
         .with_context(|| format!("no report written to {}", args.out.display()))?;
     for note in &summary.notes {
         eprintln!("note: {note}");

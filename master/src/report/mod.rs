@@ -20,6 +20,8 @@
 //!   methods are marked. See [`mann_whitney`]. Below it, for runs that kept their
 //!   `log.mcap` (or, without it, a `timing.csv`), each run's active wall time and the share
 //!   of it its refits took ([`timing`]).
+//!   With [`ReportOptions::at`], a table of every algorithm's coverage at those numbers of
+//!   evaluations follows the first ([`at_budgets`]): partial runs count up to where they got.
 //! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
 //!   training rows, with the Theil–Sen line that `report.md` quotes ([`refit_cost`]).
 //! - `timing.csv`: those times, one line per refit and one per run, in the format a run
@@ -27,6 +29,7 @@
 //!
 //! Quantiles are numpy's default (linear interpolation between order statistics).
 
+pub mod at_budgets;
 pub mod mann_whitney;
 pub mod plots;
 pub mod refit_cost;
@@ -104,6 +107,9 @@ pub struct ReportOptions {
     /// Axes (by name) of the heatmap projection, `(x, y)`; `None` = the env's last two.
     /// Envs that lack either name are drawn with their default pair.
     pub heatmap_axes: Option<(String, String)>,
+    /// Numbers of evaluations to tabulate every algorithm's coverage at (ascending, at most
+    /// [`at_budgets::MAX_AT`]); empty: no such table.
+    pub at: Vec<u64>,
 }
 
 /// What a report wrote.
@@ -185,6 +191,7 @@ pub fn build_report(
         }
         let algos = order_algorithms(algos);
         write_env_table(&mut markdown, env, &algos, &mut summary);
+        at_budgets::write_table(&mut markdown, &algos, &options.at);
         let timings = read_timings(&algos, &mut summary)?;
         write_timing_table(&mut markdown, &timings);
         for (run, timing) in &timings {
