@@ -1,5 +1,11 @@
 //! Progress for people: a bar on a terminal, and stdout lines per loop (its refit, its
-//! checkpoint).
+//! checkpoint). Without a terminal (under nohup, in a container or a batch job) there is
+//! no bar, so a `progress:` line goes to stderr once a minute instead: a `paper` refit can
+//! run an hour between two loop lines, and the log should show the run is alive.
+
+use std::io::IsTerminal;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use poms_master::archive::{GridArchive, Insertion};
@@ -10,6 +16,40 @@ use poms_master::operators::{Candidate, RefitWatcher};
 #[derive(Debug)]
 pub struct Progress {
     bar: ProgressBar,
+    total: u64,
+    /// When the bar is not drawn: when the next `progress:` line is due.
+    plain: Option<Arc<Heartbeat>>,
+}
+
+/// How often a run without a terminal says where it is.
+const PLAIN_EVERY: Duration = Duration::from_secs(60);
+
+/// Lets one line through per interval, shared by the iterations and the refit's epochs.
+#[derive(Debug)]
+struct Heartbeat {
+    every: Duration,
+    last: Mutex<Instant>,
+}
+
+impl Heartbeat {
+    fn new(every: Duration, now: Instant) -> Self {
+        Self {
+            every,
+            last: Mutex::new(now),
+        }
+    }
+
+    /// Whether a line is due at `now`; if so the next one is an interval away.
+    fn due(&self, now: Instant) -> bool {
+        let Ok(mut last) = self.last.lock() else {
+            return false;
+        };
+        if now.saturating_duration_since(*last) < self.every {
+            return false;
+        }
+        *last = now;
+        true
+    }
 }
 
 impl Progress {
@@ -34,7 +74,9 @@ impl Progress {
         .progress_chars("=> ");
         bar.set_style(style);
         bar.set_position(done);
-        Self { bar }
+        let plain = (!std::io::stderr().is_terminal())
+            .then(|| Arc::new(Heartbeat::new(PLAIN_EVERY, Instant::now())));
+        Self { bar, total, plain }
     }
 
     /// A watcher that shows a refit's epochs on the bar, so that a long refit (minutes at
@@ -42,8 +84,12 @@ impl Progress {
     /// coverage back.
     pub fn refit_watcher(&self) -> RefitWatcher {
         let bar = self.bar.clone();
+        let plain = self.plain.clone();
         RefitWatcher::new(move |p| {
             bar.set_message(p.to_string());
+            if plain.as_ref().is_some_and(|h| h.due(Instant::now())) {
+                eprintln!("progress: {p}");
+            }
             std::ops::ControlFlow::Continue(())
         })
     }
@@ -94,13 +140,39 @@ impl Observer for Progress {
                 );
             });
         }
-        self.bar.set_position(record.evaluations);
-        self.bar.set_message(format!(
+        let state = format!(
             "coverage {:.2}% ({} cells) · loop {}",
             100.0 * record.coverage,
             record.filled,
             record.loop_index
-        ));
+        );
+        if self.plain.as_ref().is_some_and(|h| h.due(Instant::now())) {
+            eprintln!(
+                "progress: {}/{} evaluations · {state}",
+                record.evaluations, self.total
+            );
+        }
+        self.bar.set_position(record.evaluations);
+        self.bar.set_message(state);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plain_line_is_due_once_per_interval() {
+        let start = Instant::now();
+        let heartbeat = Heartbeat::new(Duration::from_secs(60), start);
+        assert!(!heartbeat.due(start));
+        assert!(!heartbeat.due(start + Duration::from_secs(59)));
+        assert!(heartbeat.due(start + Duration::from_secs(60)));
+        // The next one counts from the line just let through.
+        assert!(!heartbeat.due(start + Duration::from_secs(100)));
+        assert!(heartbeat.due(start + Duration::from_secs(121)));
+        // A clock read taken before the last line is never due.
+        assert!(!heartbeat.due(start));
     }
 }

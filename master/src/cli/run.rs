@@ -112,11 +112,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 
 fn report(done: &Finished, out: &Path) {
     println!(
-        "done: {} evaluations in {:.1} s ({:.0}/s on {} threads), coverage {:.2}% ({} of {} cells), results in {}",
+        "done: {} evaluations in {:.1} s ({:.0}/s on {} thread{}), coverage {:.2}% ({} of {} cells), results in {}",
         done.evaluations,
         done.seconds,
         done.ran as f64 / done.seconds.max(1e-9),
         done.threads,
+        if done.threads == 1 { "" } else { "s" },
         100.0 * done.coverage,
         done.filled,
         done.cells,
