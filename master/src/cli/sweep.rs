@@ -369,6 +369,25 @@ mod tests {
         sweep: SweepArgs,
     }
 
+    /// A 2D-Striker sweep of small runs (100 initial policies, batches of 50) into `out`,
+    /// with `flags` added.
+    fn small_sweep(out: &Path, flags: &[&str]) -> SweepArgs {
+        let out = out.to_string_lossy().into_owned();
+        let mut argv = vec![
+            "sweep",
+            "--env",
+            "striker2d",
+            "--initial-population",
+            "100",
+            "--batch-size",
+            "50",
+            "--out",
+            &out,
+        ];
+        argv.extend_from_slice(flags);
+        Wrapper::parse_from(argv).sweep
+    }
+
     #[test]
     fn seeds_parse_ranges_and_lists() {
         assert_eq!(parse_seeds("1..5"), Ok(Seeds(vec![1, 2, 3, 4, 5])));
@@ -384,28 +403,20 @@ mod tests {
     fn sweep_skips_finished_runs_and_reruns_partial_ones() {
         let dir = tempfile::tempdir().expect("temp dir");
         let out = dir.path().join("sweep");
-        let out_arg = out.to_string_lossy().into_owned();
         let args = || {
-            Wrapper::parse_from([
-                "sweep",
-                "--env",
-                "striker2d",
-                "--algos",
-                "mape-iso,ps-uniform",
-                "--seeds",
-                "1..2",
-                "--evals",
-                "300",
-                "--initial-population",
-                "100",
-                "--batch-size",
-                "50",
-                "--threads",
-                "2",
-                "--out",
-                &out_arg,
-            ])
-            .sweep
+            small_sweep(
+                &out,
+                &[
+                    "--algos",
+                    "mape-iso,ps-uniform",
+                    "--seeds",
+                    "1..2",
+                    "--evals",
+                    "300",
+                    "--threads",
+                    "2",
+                ],
+            )
         };
         let first = run_sweep(&args()).expect("first sweep");
         assert_eq!(
@@ -477,28 +488,13 @@ mod tests {
     fn an_interrupted_run_of_another_spec_with_a_checkpoint_stops_the_sweep_untouched() {
         let dir = tempfile::tempdir().expect("temp dir");
         let out = dir.path().join("sweep");
-        let out_arg = out.to_string_lossy().into_owned();
         let args = |sigma: &str| {
-            Wrapper::parse_from([
-                "sweep",
-                "--env",
-                "striker2d",
-                "--algos",
-                "mape-iso",
-                "--seeds",
-                "1",
-                "--evals",
-                "300",
-                "--initial-population",
-                "100",
-                "--batch-size",
-                "50",
-                "--sigma",
-                sigma,
-                "--out",
-                &out_arg,
-            ])
-            .sweep
+            small_sweep(
+                &out,
+                &[
+                    "--algos", "mape-iso", "--seeds", "1", "--evals", "300", "--sigma", sigma,
+                ],
+            )
         };
         run_sweep(&args("0.1")).expect("first sweep");
         let run = out.join("striker2d-mape-iso-seed1");
@@ -534,27 +530,21 @@ mod tests {
     fn a_sweep_with_a_larger_budget_carries_finished_runs_on_and_never_deletes_one() {
         let dir = tempfile::tempdir().expect("temp dir");
         let args = |out: &Path, evals: &str| {
-            let out = out.to_string_lossy().into_owned();
-            Wrapper::parse_from([
-                "sweep",
-                "--algos",
-                "mape-iso",
-                "--seeds",
-                "1..2",
-                "--evals",
-                evals,
-                "--initial-population",
-                "100",
-                "--batch-size",
-                "50",
-                "--iterations-per-loop",
-                "2",
-                "--threads",
-                "2",
-                "--out",
-                &out,
-            ])
-            .sweep
+            small_sweep(
+                out,
+                &[
+                    "--algos",
+                    "mape-iso",
+                    "--seeds",
+                    "1..2",
+                    "--evals",
+                    evals,
+                    "--iterations-per-loop",
+                    "2",
+                    "--threads",
+                    "2",
+                ],
+            )
         };
         let (carried, fresh) = (dir.path().join("carried"), dir.path().join("fresh"));
         run_sweep(&args(&carried, "330")).expect("short sweep");
