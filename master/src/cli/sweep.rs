@@ -239,7 +239,10 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
                 // An archive export beside a curve that does not match it is a damaged
                 // finished run: it is run again rather than trusted.
                 let damaged = ArchiveFiles::in_dir(&dir).csv.exists();
-                if !damaged && has_checkpoint_of(&dir, &spec) {
+                // Read after `carry_on`, which may have just rewritten it.
+                let theirs = read_folder_spec(&dir);
+                let checkpointed = poms_master::checkpoint::path_in(&dir).exists();
+                if !damaged && checkpointed && theirs.as_ref() == Some(&spec) {
                     println!("{label}: partial run ({reason}), resuming from its checkpoint");
                     let done = resume(&dir, args.threads, args.budget())
                         .with_context(|| format!("resuming {}", dir.display()))?;
@@ -253,8 +256,18 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
                     tally.resumed += 1;
                     continue;
                 }
-                if !damaged {
-                    refuse_checkpointed_other_spec(&dir, &spec)?;
+                // An interrupted run of another spec that reached a checkpoint is work the
+                // sweep would throw away: it is left for its owner to resume or remove. (One
+                // stopped before its first checkpoint, or whose spec no longer reads, loses
+                // at most its initial population.)
+                if !damaged && checkpointed && theirs.is_some() {
+                    bail!(
+                        "{} holds an interrupted run of a different spec, with a checkpoint; \
+                         resume it (`poms-master run --resume {}`), remove it, or choose \
+                         another --out",
+                        dir.display(),
+                        dir.display()
+                    );
                 }
                 println!("{label}: partial run ({reason}), re-running from scratch");
                 clear_run(&dir)?;
@@ -284,22 +297,6 @@ fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
     if !holds_spec(dir, spec) {
         bail!(
             "{} holds a finished run of a different spec; remove it or choose another --out",
-            dir.display()
-        );
-    }
-    Ok(())
-}
-
-/// An interrupted run of another spec that reached a checkpoint is work the sweep would
-/// throw away: it is left for its owner to resume or remove. (One stopped before its first
-/// checkpoint, or whose spec no longer reads, loses at most its initial population.)
-fn refuse_checkpointed_other_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
-    let checkpointed = poms_master::checkpoint::path_in(dir).exists();
-    if checkpointed && read_folder_spec(dir).is_some_and(|theirs| theirs != *spec) {
-        bail!(
-            "{} holds an interrupted run of a different spec, with a checkpoint; resume it \
-             (`poms-master run --resume {}`), remove it, or choose another --out",
-            dir.display(),
             dir.display()
         );
     }
@@ -344,11 +341,6 @@ fn read_folder_spec(dir: &Path) -> Option<ExperimentSpec> {
 /// Whether `dir/spec.toml` reads as `spec`.
 fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
     read_folder_spec(dir).is_some_and(|theirs| theirs == *spec)
-}
-
-/// Whether `dir` holds a checkpoint of an interrupted run of `spec`.
-fn has_checkpoint_of(dir: &Path, spec: &ExperimentSpec) -> bool {
-    poms_master::checkpoint::path_in(dir).exists() && holds_spec(dir, spec)
 }
 
 /// Removes the files of a partial run so that nothing stale survives the re-run.
