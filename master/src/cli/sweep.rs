@@ -9,7 +9,9 @@
 //! is resumed from its last checkpoint when it has one of the same spec, and re-run from
 //! scratch otherwise. A run of the same spec but another budget is carried to the sweep's
 //! budget from its last checkpoint (a finished one only to a larger budget). A finished run
-//! of any other spec stops the sweep rather than being overwritten.
+//! of any other spec stops the sweep rather than being overwritten. A folder whose lock
+//! another process holds (a `run`, or a second sweep of the same grid) is left to it
+//! untouched and the sweep goes on, so sweeps side by side share one grid.
 
 use std::path::{Path, PathBuf};
 
@@ -23,6 +25,7 @@ use poms_master::report::runs::{Completeness, completeness};
 use poms_master::log::LogOptions;
 use poms_master::output::ArchiveFiles;
 use poms_master::results::budget::{BudgetChange, set_budget};
+use poms_master::results::{ResultsError, lock_dir, remove_run_files};
 
 use super::run::{execute, resume};
 
@@ -118,6 +121,15 @@ pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
     Ok(Seeds(unique))
 }
 
+/// What a sweep did with one run of its grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    Ran,
+    Skipped,
+    Rerun,
+    Resumed,
+}
+
 /// How many runs a sweep ran, skipped and re-ran.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Tally {
@@ -129,6 +141,19 @@ pub struct Tally {
     pub rerun: usize,
     /// Partial runs resumed from their checkpoint.
     pub resumed: usize,
+    /// Runs another process was running (their folder's lock held), left to it.
+    pub busy: usize,
+}
+
+impl Tally {
+    fn count(&mut self, outcome: Outcome) {
+        match outcome {
+            Outcome::Ran => self.ran += 1,
+            Outcome::Skipped => self.skipped += 1,
+            Outcome::Rerun => self.rerun += 1,
+            Outcome::Resumed => self.resumed += 1,
+        }
+    }
 }
 
 impl SweepArgs {
@@ -184,18 +209,20 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     super::run::limit_refit_cores(args.threads);
     let tally = run_sweep(&args)?;
     println!(
-        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch)",
-        tally.ran + tally.skipped + tally.rerun + tally.resumed,
+        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch, {} left to another process)",
+        tally.ran + tally.skipped + tally.rerun + tally.resumed + tally.busy,
         out.display(),
         tally.ran,
         tally.skipped,
         tally.resumed,
-        tally.rerun
+        tally.rerun,
+        tally.busy
     );
     Ok(())
 }
 
-/// Runs every (algorithm, seed) of `args` that is not finished yet.
+/// Runs every (algorithm, seed) of `args` that is not finished yet and that no other
+/// process is running.
 pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
     let Some(out) = &args.out else {
         bail!("--out is required to run a sweep in this process");
@@ -212,83 +239,117 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
     let mut tally = Tally::default();
     for (index, (spec, dir)) in plan.into_iter().enumerate() {
         let label = format!("[{}/{total}] {}", index + 1, dir.display());
-        match completeness(&dir, spec.env, spec.evals) {
-            Completeness::Complete { evaluations } => {
-                check_same_spec(&dir, &spec)?;
-                println!("{label}: complete ({evaluations} evaluations), skipped");
-                tally.skipped += 1;
-                continue;
+        match sweep_one(args, spec, &dir, &label) {
+            Ok(outcome) => tally.count(outcome),
+            // Another sweep (or `run`) holds the folder: its run is left to it, whatever
+            // state the folder is in, and this sweep goes on with the rest of its grid.
+            Err(error) if held_elsewhere(&error) => {
+                println!("{label}: in use by another process, left to it");
+                tally.busy += 1;
             }
-            Completeness::Partial(reason) => {
-                if let Some(change) = carry_on(&dir, &spec)? {
-                    println!(
-                        "{label}: {} at {} evaluations, carried on to {} from {}",
-                        if change.finished {
-                            "finished"
-                        } else {
-                            "stopped"
-                        },
-                        change.from,
-                        change.to,
-                        change.checkpoint_at.map_or_else(
-                            || "its start".to_owned(),
-                            |at| format!("its checkpoint at {at}")
-                        )
-                    );
-                }
-                // An archive export beside a curve that does not match it is a damaged
-                // finished run: it is run again rather than trusted.
-                let damaged = ArchiveFiles::in_dir(&dir).csv.exists();
-                // Read after `carry_on`, which may have just rewritten it.
-                let theirs = read_folder_spec(&dir);
-                let checkpointed = poms_master::checkpoint::path_in(&dir).exists();
-                if !damaged && checkpointed && theirs.as_ref() == Some(&spec) {
-                    println!("{label}: partial run ({reason}), resuming from its checkpoint");
-                    let done = resume(&dir, args.threads, args.budget())
-                        .with_context(|| format!("resuming {}", dir.display()))?;
-                    println!(
-                        "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
-                        done.evaluations,
-                        done.ran,
-                        done.seconds,
-                        100.0 * done.coverage
-                    );
-                    tally.resumed += 1;
-                    continue;
-                }
-                // An interrupted run of another spec that reached a checkpoint is work the
-                // sweep would throw away: it is left for its owner to resume or remove. (One
-                // stopped before its first checkpoint, or whose spec no longer reads, loses
-                // at most its initial population.)
-                if !damaged && checkpointed && theirs.is_some() {
-                    bail!(
-                        "{} holds an interrupted run of a different spec, with a checkpoint; \
-                         resume it (`poms-master run --resume {}`), remove it, or choose \
-                         another --out",
-                        dir.display(),
-                        dir.display()
-                    );
-                }
-                println!("{label}: partial run ({reason}), re-running from scratch");
-                clear_run(&dir)?;
-                tally.rerun += 1;
-            }
-            Completeness::Missing => {
-                println!("{label}: running");
-                tally.ran += 1;
-            }
+            Err(error) => return Err(error),
         }
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let done = execute(spec, &dir, args.threads, LogOptions::default())
-            .with_context(|| format!("running {}", dir.display()))?;
-        println!(
-            "{label}: done, {} evaluations in {:.1} s, coverage {:.2}%",
-            done.evaluations,
-            done.seconds,
-            100.0 * done.coverage
-        );
     }
     Ok(tally)
+}
+
+/// Brings one run of the grid to its end: skipped, resumed, carried on, re-run or run.
+fn sweep_one(
+    args: &SweepArgs,
+    spec: ExperimentSpec,
+    dir: &Path,
+    label: &str,
+) -> anyhow::Result<Outcome> {
+    // Looked at before anything else: a folder another process is writing is in no state
+    // to be judged, let alone cleared. (A lock that cannot be taken for another reason, a
+    // read-only folder say, is left to the steps that need one: skipping a finished run
+    // does not.)
+    if dir.is_dir()
+        && let Err(error @ ResultsError::InUse(_)) = lock_dir(dir)
+    {
+        return Err(error.into());
+    }
+    let outcome = match completeness(dir, spec.env, spec.evals) {
+        Completeness::Complete { evaluations } => {
+            check_same_spec(dir, &spec)?;
+            println!("{label}: complete ({evaluations} evaluations), skipped");
+            return Ok(Outcome::Skipped);
+        }
+        Completeness::Partial(reason) => {
+            if let Some(change) = carry_on(dir, &spec)? {
+                println!(
+                    "{label}: {} at {} evaluations, carried on to {} from {}",
+                    if change.finished {
+                        "finished"
+                    } else {
+                        "stopped"
+                    },
+                    change.from,
+                    change.to,
+                    change.checkpoint_at.map_or_else(
+                        || "its start".to_owned(),
+                        |at| format!("its checkpoint at {at}")
+                    )
+                );
+            }
+            // An archive export beside a curve that does not match it is a damaged
+            // finished run: it is run again rather than trusted.
+            let damaged = ArchiveFiles::in_dir(dir).csv.exists();
+            // Read after `carry_on`, which may have just rewritten it.
+            let theirs = read_folder_spec(dir);
+            let checkpointed = poms_master::checkpoint::path_in(dir).exists();
+            if !damaged && checkpointed && theirs.as_ref() == Some(&spec) {
+                println!("{label}: partial run ({reason}), resuming from its checkpoint");
+                let done = resume(dir, args.threads, args.budget())
+                    .with_context(|| format!("resuming {}", dir.display()))?;
+                println!(
+                    "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
+                    done.evaluations,
+                    done.ran,
+                    done.seconds,
+                    100.0 * done.coverage
+                );
+                return Ok(Outcome::Resumed);
+            }
+            // An interrupted run of another spec that reached a checkpoint is work the
+            // sweep would throw away: it is left for its owner to resume or remove. (One
+            // stopped before its first checkpoint, or whose spec no longer reads, loses
+            // at most its initial population.)
+            if !damaged && checkpointed && theirs.is_some() {
+                bail!(
+                    "{} holds an interrupted run of a different spec, with a checkpoint; \
+                     resume it (`poms-master run --resume {}`), remove it, or choose \
+                     another --out",
+                    dir.display(),
+                    dir.display()
+                );
+            }
+            println!("{label}: partial run ({reason}), re-running from scratch");
+            clear_run(dir)?;
+            Outcome::Rerun
+        }
+        Completeness::Missing => {
+            println!("{label}: running");
+            Outcome::Ran
+        }
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let done = execute(spec, dir, args.threads, LogOptions::default())
+        .with_context(|| format!("running {}", dir.display()))?;
+    println!(
+        "{label}: done, {} evaluations in {:.1} s, coverage {:.2}%",
+        done.evaluations,
+        done.seconds,
+        100.0 * done.coverage
+    );
+    Ok(outcome)
+}
+
+/// Whether `error` says that another process holds a results folder's lock.
+fn held_elsewhere(error: &anyhow::Error) -> bool {
+    error
+        .chain()
+        .any(|cause| matches!(cause.downcast_ref(), Some(ResultsError::InUse(_))))
 }
 
 /// A finished run must be of the spec the sweep asks for; anything else is not ours to
@@ -343,10 +404,11 @@ fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
     read_folder_spec(dir).is_some_and(|theirs| theirs == *spec)
 }
 
-/// Removes the files of a partial run so that nothing stale survives the re-run.
+/// Removes the files of a partial run so that nothing stale survives the re-run, under
+/// the folder's lock: never the files of a run another process has just started there.
 fn clear_run(dir: &Path) -> anyhow::Result<()> {
-    poms_master::results::remove_run_files(dir)
-        .with_context(|| format!("clearing {}", dir.display()))
+    let _lock = lock_dir(dir)?;
+    remove_run_files(dir).with_context(|| format!("clearing {}", dir.display()))
 }
 
 #[cfg(test)]
@@ -378,6 +440,21 @@ mod tests {
         ];
         argv.extend_from_slice(flags);
         Wrapper::parse_from(argv).sweep
+    }
+
+    /// Every file of `dir` but the lock, with its bytes, by name.
+    fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+            .expect("folder")
+            .filter_map(Result::ok)
+            .filter(|e| e.path().is_file() && e.file_name() != ".lock")
+            .map(|e| {
+                let bytes = std::fs::read(e.path()).expect("read");
+                (e.file_name().to_string_lossy().into_owned(), bytes)
+            })
+            .collect();
+        files.sort();
+        files
     }
 
     #[test]
@@ -417,7 +494,8 @@ mod tests {
                 ran: 4,
                 skipped: 0,
                 rerun: 0,
-                resumed: 0
+                resumed: 0,
+                busy: 0
             }
         );
         for name in [
@@ -438,7 +516,8 @@ mod tests {
                 ran: 0,
                 skipped: 4,
                 rerun: 0,
-                resumed: 0
+                resumed: 0,
+                busy: 0
             }
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
@@ -454,7 +533,8 @@ mod tests {
                 ran: 0,
                 skipped: 3,
                 rerun: 0,
-                resumed: 1
+                resumed: 1,
+                busy: 0
             }
         );
         assert_eq!(std::fs::read(&coverage).expect("coverage"), before);
@@ -471,7 +551,8 @@ mod tests {
                 ran: 0,
                 skipped: 3,
                 rerun: 1,
-                resumed: 0
+                resumed: 0,
+                busy: 0
             }
         );
     }
@@ -492,19 +573,6 @@ mod tests {
         let run = out.join("striker2d-mape-iso-seed1");
         // Interrupted after its last checkpoint: no archive export.
         std::fs::remove_file(run.join("archive.csv")).expect("remove");
-        let files = |dir: &Path| -> Vec<(String, Vec<u8>)> {
-            let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
-                .expect("folder")
-                .filter_map(Result::ok)
-                .filter(|e| e.path().is_file() && e.file_name() != ".lock")
-                .map(|e| {
-                    let bytes = std::fs::read(e.path()).expect("read");
-                    (e.file_name().to_string_lossy().into_owned(), bytes)
-                })
-                .collect();
-            files.sort();
-            files
-        };
         let before = files(&run);
         assert!(before.iter().any(|(name, _)| name == "checkpoint.pb"));
         let error = run_sweep(&args("0.2")).expect_err("refused");
@@ -516,6 +584,58 @@ mod tests {
         // Its own spec still resumes it.
         let resumed = run_sweep(&args("0.1")).expect("resumed");
         assert_eq!(resumed.resumed, 1);
+    }
+
+    #[test]
+    fn a_folder_another_process_holds_is_left_to_it_and_the_sweep_goes_on() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("sweep");
+        let args = || {
+            small_sweep(
+                &out,
+                &["--algos", "mape-iso", "--seeds", "1..2", "--evals", "300"],
+            )
+        };
+        run_sweep(&args()).expect("first sweep");
+        // Seed 1 looks like a run stopped before its first checkpoint, which a sweep
+        // clears and runs again; seed 2 is gone.
+        let held = out.join("striker2d-mape-iso-seed1");
+        for file in ["archive.csv", "checkpoint.pb"] {
+            std::fs::remove_file(held.join(file)).expect("remove");
+        }
+        std::fs::remove_dir_all(out.join("striker2d-mape-iso-seed2")).expect("remove");
+        let before = files(&held);
+
+        // While another process (here: this lock) runs in seed 1's folder, the sweep
+        // leaves it byte for byte and still runs seed 2.
+        let lock = lock_dir(&held).expect("lock");
+        let tally = run_sweep(&args()).expect("sweep beside a held folder");
+        assert_eq!(
+            tally,
+            Tally {
+                ran: 1,
+                busy: 1,
+                ..Tally::default()
+            }
+        );
+        assert!(files(&held) == before, "the held folder changed");
+        assert!(
+            out.join("striker2d-mape-iso-seed2")
+                .join("archive.csv")
+                .is_file()
+        );
+
+        // Once it is free, the sweep takes it up as it would have.
+        drop(lock);
+        let tally = run_sweep(&args()).expect("sweep after");
+        assert_eq!(
+            tally,
+            Tally {
+                skipped: 1,
+                rerun: 1,
+                ..Tally::default()
+            }
+        );
     }
 
     #[test]
@@ -547,7 +667,8 @@ mod tests {
                 ran: 0,
                 skipped: 0,
                 rerun: 0,
-                resumed: 2
+                resumed: 2,
+                busy: 0
             }
         );
         run_sweep(&args(&fresh, "500")).expect("fresh sweep");
