@@ -241,17 +241,12 @@ fn draw_coverage<DB: DrawingBackend>(
         (top, Some(bottom))
     };
 
-    let mut chart = xy_chart(&top, x_max, y_max)?;
-    chart
-        .configure_mesh()
+    let mut chart = xy_chart(&top, x_max, y_max, None)?;
+    line_mesh(&mut chart)
         .x_desc("evaluations (cumulative)")
         .y_desc("coverage (%)")
         .x_label_formatter(&|x| compact(*x))
         .y_label_formatter(&|y| format!("{y:.0}"))
-        .label_style((FONT, 17))
-        .axis_desc_style((FONT, 19))
-        .light_line_style(WHITE.mix(0.0))
-        .bold_line_style(BLACK.mix(0.12))
         .draw()?;
     for (index, c) in curves.iter().enumerate() {
         let colour = colour_of(&c.algo, index);
@@ -266,34 +261,21 @@ fn draw_coverage<DB: DrawingBackend>(
                 PathElement::new(vec![(x, y), (x + 26, y)], colour.stroke_width(4))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .margin(12)
-        .label_font((FONT, 17))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK.mix(0.4))
-        .draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
 
     if let Some(bottom) = bottom {
-        let mut chart = ChartBuilder::on(&bottom)
-            .margin(14)
-            .margin_right(28)
-            .x_label_area_size(52)
-            .y_label_area_size(72)
-            .caption("mixing ratio of the latent methods", (FONT, 19))
-            .build_cartesian_2d(0f64..x_max, 0f64..1.0f64)?;
-        chart
-            .configure_mesh()
+        let mut chart = xy_chart(
+            &bottom,
+            x_max,
+            1.0,
+            Some("mixing ratio of the latent methods"),
+        )?;
+        line_mesh(&mut chart)
             .x_desc("evaluations (cumulative)")
             .y_desc("parameter-space share")
             .x_label_formatter(&|x| compact(*x))
             .y_label_formatter(&|y| format!("{y:.1}"))
             .y_labels(6)
-            .label_style((FONT, 17))
-            .axis_desc_style((FONT, 19))
-            .light_line_style(WHITE.mix(0.0))
-            .bold_line_style(BLACK.mix(0.12))
             .draw()?;
         for (index, c) in latent {
             let colour = colour_of(&c.algo, index);
@@ -308,14 +290,7 @@ fn draw_coverage<DB: DrawingBackend>(
                     PathElement::new(vec![(x, y), (x + 26, y)], colour.stroke_width(4))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .margin(12)
-            .label_font((FONT, 17))
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK.mix(0.4))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     root.present()
 }
@@ -323,19 +298,52 @@ fn draw_coverage<DB: DrawingBackend>(
 /// A chart of `f64` by `f64` axes.
 type XyChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// The coverage and refit-cost figures' axes: `0..x_max` by `0..y_max`, with their margins
-/// and label areas.
+/// The coverage, mixing and refit-cost figures' axes: `0..x_max` by `0..y_max`, with their
+/// margins, label areas and, if given, a caption.
 fn xy_chart<'a, DB: DrawingBackend>(
     area: &'a DrawingArea<DB, Shift>,
     x_max: f64,
     y_max: f64,
+    caption: Option<&str>,
 ) -> Result<XyChart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
-    ChartBuilder::on(area)
+    let mut builder = ChartBuilder::on(area);
+    builder
         .margin(14)
         .margin_right(28)
         .x_label_area_size(52)
-        .y_label_area_size(72)
-        .build_cartesian_2d(0f64..x_max, 0f64..y_max)
+        .y_label_area_size(72);
+    if let Some(caption) = caption {
+        builder.caption(caption, (FONT, 19));
+    }
+    builder.build_cartesian_2d(0f64..x_max, 0f64..y_max)
+}
+
+/// The line figures' mesh: their fonts, no light lines, faint bold ones; the caller adds
+/// the axis names and label formats.
+fn line_mesh<'a, 'b, DB: DrawingBackend>(
+    chart: &'b mut XyChart<'a, DB>,
+) -> plotters::chart::MeshStyle<'a, 'b, RangedCoordf64, RangedCoordf64, DB> {
+    let mut mesh = chart.configure_mesh();
+    mesh.label_style((FONT, 17))
+        .axis_desc_style((FONT, 19))
+        .light_line_style(WHITE.mix(0.0))
+        .bold_line_style(BLACK.mix(0.12));
+    mesh
+}
+
+/// The line figures' legend box at `position`.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut XyChart<'a, DB>,
+    position: SeriesLabelPosition,
+) -> DrawResult<DB> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .margin(12)
+        .label_font((FONT, 17))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK.mix(0.4))
+        .draw()
 }
 
 fn draw_refit_cost<DB: DrawingBackend>(
@@ -353,16 +361,11 @@ fn draw_refit_cost<DB: DrawingBackend>(
         .map(|p| 1e3 * p.seconds_per_epoch)
         .fold(1e-3, f64::max)
         * 1.1;
-    let mut chart = xy_chart(&inner, x_max, y_max)?;
-    chart
-        .configure_mesh()
+    let mut chart = xy_chart(&inner, x_max, y_max, None)?;
+    line_mesh(&mut chart)
         .x_desc("policies in the training set")
         .y_desc("ms per epoch")
         .x_label_formatter(&|x| compact(*x))
-        .label_style((FONT, 17))
-        .axis_desc_style((FONT, 19))
-        .light_line_style(WHITE.mix(0.0))
-        .bold_line_style(BLACK.mix(0.12))
         .draw()?;
     for (index, algo) in algos.iter().enumerate() {
         let colour = colour_of(algo, index);
@@ -408,22 +411,13 @@ fn draw_refit_cost<DB: DrawingBackend>(
                 EmptyElement::at((x, y)) + dash(0) + dash(16)
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .margin(12)
-        .label_font((FONT, 17))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK.mix(0.4))
-        .draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present()
 }
 
-type Chart2d<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
-
 /// The 25–75% band as a translucent polygon (upper edge forward, lower edge back).
 fn draw_band<DB: DrawingBackend>(
-    chart: &mut Chart2d<'_, DB>,
+    chart: &mut XyChart<'_, DB>,
     points: &[BandPoint],
     colour: RGBColor,
 ) -> DrawResult<DB> {
