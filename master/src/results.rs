@@ -118,6 +118,13 @@ pub fn lock_dir(dir: &Path) -> Result<FolderLock, ResultsError> {
     }
 }
 
+/// Whether another process holds the lock of `dir`, found without writing anything: a
+/// folder with no lock file has never had a holder.
+pub fn in_use(dir: &Path) -> bool {
+    std::fs::File::open(dir.join(LOCK_FILE))
+        .is_ok_and(|file| matches!(file.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
+}
+
 /// File a cancelled experiment leaves in its folder, so a restarted master leaves it be.
 pub const CANCELLED_MARKER: &str = "CANCELLED";
 

@@ -251,6 +251,23 @@ static TABLE: &[Entry] = &[
         )]),
     },
     Entry {
+        doc: "cargo run --release -p poms-master -- sweep --env striker2d --algos mape-iso,ps-uniform --seeds 1..5 --evals 20000 --out results/sweep --status",
+        // Seed 3 was never run by the entry above: two runs not started, and nothing run.
+        how: How::Run(&[wait(
+            &[(
+                "--seeds 1..5 --evals 20000",
+                concat!("--seeds 1..3 ", small!("150")),
+            )],
+            &[
+                Stdout("[3/6] results/sweep/striker2d-mape-iso-seed3: not started"),
+                Stdout(
+                    "status: 6 runs in results/sweep: 4 complete, 0 running elsewhere, 0 to resume, carry on or re-run, 2 not started",
+                ),
+                Missing("results/sweep/striker2d-mape-iso-seed3"),
+            ],
+        )]),
+    },
+    Entry {
         doc: "cargo run --release -p poms-master -- report results/sweep --out results/report",
         how: How::Run(&[wait(
             &[],

@@ -10,6 +10,7 @@ mod run;
 mod serve;
 mod spec_args;
 mod sweep;
+mod sweep_status;
 
 use clap::{Parser, Subcommand, ValueEnum};
 

@@ -11,7 +11,9 @@
 //! budget from its last checkpoint (a finished one only to a larger budget). A finished run
 //! of any other spec stops the sweep rather than being overwritten. A folder whose lock
 //! another process holds (a `run`, or a second sweep of the same grid) is left to it
-//! untouched and the sweep goes on, so sweeps side by side share one grid.
+//! untouched and the sweep goes on, so sweeps side by side share one grid. What a sweep
+//! does with a folder is decided from the folder alone ([`decide`]), which is also what
+//! `--status` prints (`super::sweep_status`).
 
 use std::path::{Path, PathBuf};
 
@@ -24,8 +26,8 @@ use poms_master::report::runs::{Completeness, completeness};
 
 use poms_master::log::LogOptions;
 use poms_master::output::ArchiveFiles;
-use poms_master::results::budget::{BudgetChange, set_budget};
-use poms_master::results::{ResultsError, lock_dir, remove_run_files};
+use poms_master::results::budget::set_budget;
+use poms_master::results::{ResultsError, in_use, lock_dir, remove_run_files};
 
 use super::run::{execute, resume};
 
@@ -74,6 +76,10 @@ pub struct SweepArgs {
     /// Standard deviation of parameter-space mutation (mape-iso).
     #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
     sigma: f64,
+    /// Print where each run of the grid stands (finished, running in another process,
+    /// interrupted, not started) and what a sweep would do with it; run nothing.
+    #[arg(long, conflicts_with = "master")]
+    status: bool,
     /// Most memory one run may hold (e.g. 8GiB); with --master, the master's own
     /// --max-memory applies instead [default: half the machine's memory, or a container's
     /// memory limit if smaller].
@@ -184,6 +190,18 @@ impl SweepArgs {
         Ok(plan)
     }
 
+    /// Every run of [`SweepArgs::plan`] with its folder under `out`.
+    pub(super) fn runs_in(&self, out: &Path) -> anyhow::Result<Vec<(ExperimentSpec, PathBuf)>> {
+        Ok(self
+            .plan()?
+            .into_iter()
+            .map(|spec| {
+                let dir = out.join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
+                (spec, dir)
+            })
+            .collect())
+    }
+
     /// The memory budget of one run in this process, bytes.
     fn budget(&self) -> u64 {
         self.max_memory.unwrap_or_else(default_memory_budget)
@@ -206,6 +224,9 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     };
+    if args.status {
+        return super::sweep_status::print_status(&args, out);
+    }
     super::run::limit_refit_cores(args.threads);
     let tally = run_sweep(&args)?;
     println!(
@@ -227,14 +248,7 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
     let Some(out) = &args.out else {
         bail!("--out is required to run a sweep in this process");
     };
-    let plan: Vec<(ExperimentSpec, PathBuf)> = args
-        .plan()?
-        .into_iter()
-        .map(|spec| {
-            let dir = out.join(format!("{}-{}-seed{}", spec.env, spec.algo, spec.seed));
-            (spec, dir)
-        })
-        .collect();
+    let plan = args.runs_in(out)?;
     let total = plan.len();
     let mut tally = Tally::default();
     for (index, (spec, dir)) in plan.into_iter().enumerate() {
@@ -253,86 +267,138 @@ pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<Tally> {
     Ok(tally)
 }
 
-/// Brings one run of the grid to its end: skipped, resumed, carried on, re-run or run.
+/// What a sweep does with one run of its grid, decided from its folder alone (nothing
+/// written): [`sweep_one`] acts on it, `sweep --status` prints it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) enum Decision {
+    /// Another process holds the folder: left to it.
+    Busy,
+    /// A finished run of this spec: skipped.
+    Skip {
+        /// Its evaluations.
+        evaluations: u64,
+    },
+    /// Nothing there yet: run.
+    Run,
+    /// Interrupted after a checkpoint of this spec: resumed from it.
+    Resume {
+        /// Why it is not complete.
+        reason: String,
+    },
+    /// A run of this spec but budget `from`: its budget is set to the sweep's, then it is
+    /// resumed from its checkpoint, or run from its start when it has none.
+    CarryOn {
+        /// Why it is not complete at the sweep's budget.
+        reason: String,
+        /// Whether it has a checkpoint to go on from.
+        checkpointed: bool,
+    },
+    /// Interrupted before any checkpoint, damaged, or with a spec that does not read:
+    /// cleared and run again.
+    Rerun {
+        /// Why it is not complete.
+        reason: String,
+    },
+    /// Work the sweep must not throw away (a run of another spec, finished or
+    /// checkpointed): the sweep stops, saying this.
+    Refuse(String),
+}
+
+/// Decides what a sweep does with `dir` for `spec`.
+pub(super) fn decide(dir: &Path, spec: &ExperimentSpec) -> Decision {
+    // A folder another process is writing is in no state to be judged, let alone cleared.
+    if in_use(dir) {
+        return Decision::Busy;
+    }
+    let reason = match completeness(dir, spec.env, spec.evals) {
+        Completeness::Missing => return Decision::Run,
+        Completeness::Complete { evaluations } => {
+            return if holds_spec(dir, spec) {
+                Decision::Skip { evaluations }
+            } else {
+                Decision::Refuse(finished_other_spec(dir))
+            };
+        }
+        Completeness::Partial(reason) => reason,
+    };
+    let theirs = read_folder_spec(dir);
+    let checkpointed = poms_master::checkpoint::path_in(dir).exists();
+    // An archive export beside a curve that does not match it is a damaged finished run:
+    // it is run again rather than trusted.
+    let damaged = ArchiveFiles::in_dir(dir).csv.exists();
+    match theirs {
+        Some(theirs) if theirs == *spec => {
+            if checkpointed && !damaged {
+                Decision::Resume { reason }
+            } else {
+                Decision::Rerun { reason }
+            }
+        }
+        Some(theirs) if same_but_budget(&theirs, spec) => Decision::CarryOn {
+            reason,
+            checkpointed,
+        },
+        Some(_) if damaged => Decision::Refuse(finished_other_spec(dir)),
+        // One stopped before its first checkpoint loses at most its initial population.
+        Some(_) if checkpointed => Decision::Refuse(format!(
+            "{} holds an interrupted run of a different spec, with a checkpoint; resume it \
+             (`poms-master run --resume {}`), remove it, or choose another --out",
+            dir.display(),
+            dir.display()
+        )),
+        _ => Decision::Rerun { reason },
+    }
+}
+
+/// Whether `theirs` is `spec` with another budget.
+fn same_but_budget(theirs: &ExperimentSpec, spec: &ExperimentSpec) -> bool {
+    let mut budget_aside = theirs.clone();
+    budget_aside.evals = spec.evals;
+    budget_aside == *spec
+}
+
+fn finished_other_spec(dir: &Path) -> String {
+    format!(
+        "{} holds a finished run of a different spec; remove it or choose another --out",
+        dir.display()
+    )
+}
+
+/// Brings one run of the grid to its end, as [`decide`] says.
 fn sweep_one(
     args: &SweepArgs,
     spec: ExperimentSpec,
     dir: &Path,
     label: &str,
 ) -> anyhow::Result<Outcome> {
-    // Looked at before anything else: a folder another process is writing is in no state
-    // to be judged, let alone cleared. (A lock that cannot be taken for another reason, a
-    // read-only folder say, is left to the steps that need one: skipping a finished run
-    // does not.)
-    if dir.is_dir()
-        && let Err(error @ ResultsError::InUse(_)) = lock_dir(dir)
-    {
-        return Err(error.into());
-    }
-    let outcome = match completeness(dir, spec.env, spec.evals) {
-        Completeness::Complete { evaluations } => {
-            check_same_spec(dir, &spec)?;
+    let (outcome, reason) = match decide(dir, &spec) {
+        Decision::Busy => return Err(ResultsError::InUse(dir.to_owned()).into()),
+        Decision::Refuse(why) => bail!(why),
+        Decision::Skip { evaluations } => {
             println!("{label}: complete ({evaluations} evaluations), skipped");
             return Ok(Outcome::Skipped);
         }
-        Completeness::Partial(reason) => {
-            if let Some(change) = carry_on(dir, &spec)? {
-                println!(
-                    "{label}: {} at {} evaluations, carried on to {} from {}",
-                    if change.finished {
-                        "finished"
-                    } else {
-                        "stopped"
-                    },
-                    change.from,
-                    change.to,
-                    change.checkpoint_at.map_or_else(
-                        || "its start".to_owned(),
-                        |at| format!("its checkpoint at {at}")
-                    )
-                );
-            }
-            // An archive export beside a curve that does not match it is a damaged
-            // finished run: it is run again rather than trusted.
-            let damaged = ArchiveFiles::in_dir(dir).csv.exists();
-            // Read after `carry_on`, which may have just rewritten it.
-            let theirs = read_folder_spec(dir);
-            let checkpointed = poms_master::checkpoint::path_in(dir).exists();
-            if !damaged && checkpointed && theirs.as_ref() == Some(&spec) {
-                println!("{label}: partial run ({reason}), resuming from its checkpoint");
-                let done = resume(dir, args.threads, args.budget())
-                    .with_context(|| format!("resuming {}", dir.display()))?;
-                println!(
-                    "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
-                    done.evaluations,
-                    done.ran,
-                    done.seconds,
-                    100.0 * done.coverage
-                );
-                return Ok(Outcome::Resumed);
-            }
-            // An interrupted run of another spec that reached a checkpoint is work the
-            // sweep would throw away: it is left for its owner to resume or remove. (One
-            // stopped before its first checkpoint, or whose spec no longer reads, loses
-            // at most its initial population.)
-            if !damaged && checkpointed && theirs.is_some() {
-                bail!(
-                    "{} holds an interrupted run of a different spec, with a checkpoint; \
-                     resume it (`poms-master run --resume {}`), remove it, or choose \
-                     another --out",
-                    dir.display(),
-                    dir.display()
-                );
-            }
-            println!("{label}: partial run ({reason}), re-running from scratch");
-            clear_run(dir)?;
-            Outcome::Rerun
-        }
-        Completeness::Missing => {
+        Decision::Run => {
             println!("{label}: running");
-            Outcome::Ran
+            (Outcome::Ran, None)
         }
+        Decision::Resume { reason } => return resume_one(args, dir, label, &reason),
+        Decision::CarryOn {
+            reason,
+            checkpointed,
+        } => {
+            carry_on(dir, &spec, label)?;
+            if checkpointed {
+                return resume_one(args, dir, label, &reason);
+            }
+            (Outcome::Rerun, Some(reason))
+        }
+        Decision::Rerun { reason } => (Outcome::Rerun, Some(reason)),
     };
+    if let Some(reason) = reason {
+        println!("{label}: partial run ({reason}), re-running from scratch");
+        clear_run(dir)?;
+    }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let done = execute(spec, dir, args.threads, LogOptions::default())
         .with_context(|| format!("running {}", dir.display()))?;
@@ -345,6 +411,21 @@ fn sweep_one(
     Ok(outcome)
 }
 
+/// Resumes the interrupted run in `dir` from its checkpoint.
+fn resume_one(args: &SweepArgs, dir: &Path, label: &str, reason: &str) -> anyhow::Result<Outcome> {
+    println!("{label}: partial run ({reason}), resuming from its checkpoint");
+    let done = resume(dir, args.threads, args.budget())
+        .with_context(|| format!("resuming {}", dir.display()))?;
+    println!(
+        "{label}: done, {} evaluations ({} now) in {:.1} s, coverage {:.2}%",
+        done.evaluations,
+        done.ran,
+        done.seconds,
+        100.0 * done.coverage
+    );
+    Ok(Outcome::Resumed)
+}
+
 /// Whether `error` says that another process holds a results folder's lock.
 fn held_elsewhere(error: &anyhow::Error) -> bool {
     error
@@ -352,48 +433,39 @@ fn held_elsewhere(error: &anyhow::Error) -> bool {
         .any(|cause| matches!(cause.downcast_ref(), Some(ResultsError::InUse(_))))
 }
 
-/// A finished run must be of the spec the sweep asks for; anything else is not ours to
-/// skip or to overwrite.
-fn check_same_spec(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<()> {
-    if !holds_spec(dir, spec) {
-        bail!(
-            "{} holds a finished run of a different spec; remove it or choose another --out",
-            dir.display()
-        );
-    }
-    Ok(())
-}
-
-/// When `dir` holds a run of `spec` but for its budget, sets the folder's budget to
-/// `spec`'s so that it is resumed rather than run again (see
+/// Sets the budget of the run in `dir` (of the sweep's spec but for its budget) to the
+/// sweep's, so that it is resumed rather than run again (see
 /// [`poms_master::results::budget`]); a finished run that cannot be carried on stops the
 /// sweep rather than being overwritten.
-fn carry_on(dir: &Path, spec: &ExperimentSpec) -> anyhow::Result<Option<BudgetChange>> {
-    let Some(theirs) = read_folder_spec(dir) else {
-        return Ok(None);
-    };
-    let mut budget_aside = theirs.clone();
-    budget_aside.evals = spec.evals;
-    if theirs == *spec {
-        return Ok(None);
-    }
-    if budget_aside != *spec {
-        if ArchiveFiles::in_dir(dir).csv.exists() {
-            check_same_spec(dir, spec)?;
-        }
-        return Ok(None);
-    }
-    set_budget(dir, spec.evals).with_context(|| {
+fn carry_on(dir: &Path, spec: &ExperimentSpec, label: &str) -> anyhow::Result<()> {
+    let change = set_budget(dir, spec.evals).with_context(|| {
         format!(
             "carrying the run in {} on to {} evaluations",
             dir.display(),
             spec.evals
         )
-    })
+    })?;
+    if let Some(change) = change {
+        println!(
+            "{label}: {} at {} evaluations, carried on to {} from {}",
+            if change.finished {
+                "finished"
+            } else {
+                "stopped"
+            },
+            change.from,
+            change.to,
+            change.checkpoint_at.map_or_else(
+                || "its start".to_owned(),
+                |at| format!("its checkpoint at {at}")
+            )
+        );
+    }
+    Ok(())
 }
 
 /// `dir/spec.toml`, if it reads as a spec.
-fn read_folder_spec(dir: &Path) -> Option<ExperimentSpec> {
+pub(super) fn read_folder_spec(dir: &Path) -> Option<ExperimentSpec> {
     std::fs::read_to_string(dir.join("spec.toml"))
         .ok()
         .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
@@ -636,6 +708,53 @@ mod tests {
                 ..Tally::default()
             }
         );
+    }
+
+    #[test]
+    fn each_state_of_a_folder_gets_its_decision() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("sweep");
+        let args = |evals: &str, sigma: &str| {
+            let flags = ["--algos", "mape-iso", "--seeds", "1"];
+            small_sweep(
+                &out,
+                &[&flags[..], &["--evals", evals, "--sigma", sigma]].concat(),
+            )
+        };
+        let decision = |evals: &str, sigma: &str| {
+            let runs = args(evals, sigma).runs_in(&out).expect("plan");
+            decide(&runs[0].1, &runs[0].0)
+        };
+        assert_eq!(decision("300", "0.1"), Decision::Run);
+        run_sweep(&args("300", "0.1")).expect("sweep");
+        let run = out.join("striker2d-mape-iso-seed1");
+        let finished = files(&run);
+        assert_eq!(decision("300", "0.1"), Decision::Skip { evaluations: 300 });
+        assert!(matches!(
+            decision("400", "0.1"),
+            Decision::CarryOn {
+                checkpointed: true,
+                ..
+            }
+        ));
+        assert!(matches!(
+            decision("300", "0.2"),
+            Decision::Refuse(why) if why.contains("finished run of a different spec")
+        ));
+        // Deciding writes nothing (a sweep's --status is only this).
+        assert!(files(&run) == finished, "deciding changed the folder");
+
+        std::fs::remove_file(run.join("archive.csv")).expect("remove");
+        assert!(matches!(decision("300", "0.1"), Decision::Resume { .. }));
+        assert!(matches!(
+            decision("300", "0.2"),
+            Decision::Refuse(why) if why.contains("interrupted run of a different spec")
+        ));
+        let lock = lock_dir(&run).expect("lock");
+        assert_eq!(decision("300", "0.1"), Decision::Busy);
+        drop(lock);
+        std::fs::remove_file(run.join("checkpoint.pb")).expect("remove");
+        assert!(matches!(decision("300", "0.1"), Decision::Rerun { .. }));
     }
 
     #[test]
