@@ -285,7 +285,7 @@ pub(super) enum Decision {
         /// Why it is not complete.
         reason: String,
     },
-    /// A run of this spec but budget `from`: its budget is set to the sweep's, then it is
+    /// A run of this spec but another budget: its budget is set to the sweep's, then it is
     /// resumed from its checkpoint, or run from its start when it has none.
     CarryOn {
         /// Why it is not complete at the sweep's budget.
