@@ -313,7 +313,7 @@ pub(super) fn decide(dir: &Path, spec: &ExperimentSpec) -> Decision {
     let reason = match completeness(dir, spec.env, spec.evals) {
         Completeness::Missing => return Decision::Run,
         Completeness::Complete { evaluations } => {
-            return if holds_spec(dir, spec) {
+            return if read_folder_spec(dir).as_ref() == Some(spec) {
                 Decision::Skip { evaluations }
             } else {
                 Decision::Refuse(finished_other_spec(dir))
@@ -469,11 +469,6 @@ pub(super) fn read_folder_spec(dir: &Path) -> Option<ExperimentSpec> {
     std::fs::read_to_string(dir.join("spec.toml"))
         .ok()
         .and_then(|text| toml::from_str::<ExperimentSpec>(&text).ok())
-}
-
-/// Whether `dir/spec.toml` reads as `spec`.
-fn holds_spec(dir: &Path, spec: &ExperimentSpec) -> bool {
-    read_folder_spec(dir).is_some_and(|theirs| theirs == *spec)
 }
 
 /// Removes the files of a partial run so that nothing stale survives the re-run, under
