@@ -14,7 +14,7 @@ pub struct ReportArgs {
     /// Folders to search (recursively) for run folders, i.e. folders with a spec.toml.
     #[arg(required = true)]
     dirs: Vec<PathBuf>,
-    /// Where the figures and report.md go [default: report/].
+    /// Where the figures and report.md go.
     #[arg(long, default_value = "report")]
     out: PathBuf,
     /// Heatmap axes by name, `X,Y` (e.g. puck_x,puck_y); default: each env's last two axes.

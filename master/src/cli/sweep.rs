@@ -26,7 +26,7 @@ use poms_master::report::runs::{Completeness, completeness};
 
 use poms_master::log::LogOptions;
 use poms_master::output::ArchiveFiles;
-use poms_master::results::budget::set_budget;
+use poms_master::results::budget::{check_budget, set_budget};
 use poms_master::results::{ResultsError, in_use, lock_dir, remove_run_files};
 
 use super::run::{execute, resume};
@@ -34,7 +34,7 @@ use super::run::{execute, resume};
 /// Flags of `sweep`; the schedule flags mean what they mean for `run`.
 #[derive(Debug, Args)]
 pub struct SweepArgs {
-    /// Environment: striker2d.
+    /// Environment: striker2d, bipedal-walker, bipedal-kicker, panda-striker.
     #[arg(long, default_value = "striker2d")]
     env: EnvKind,
     /// Algorithms, comma separated (e.g. mape-iso,ps-uniform).
@@ -313,10 +313,16 @@ pub(super) fn decide(dir: &Path, spec: &ExperimentSpec) -> Decision {
     let reason = match completeness(dir, spec.env, spec.evals) {
         Completeness::Missing => return Decision::Run,
         Completeness::Complete { evaluations } => {
-            return if read_folder_spec(dir).as_ref() == Some(spec) {
-                Decision::Skip { evaluations }
-            } else {
-                Decision::Refuse(finished_other_spec(dir))
+            return match read_folder_spec(dir) {
+                Some(theirs) if theirs == *spec => Decision::Skip { evaluations },
+                // Finished past the sweep's budget: the refusal says why it stays.
+                Some(theirs) if same_but_budget(&theirs, spec) => {
+                    match check_budget(dir, spec.evals) {
+                        Err(error) => Decision::Refuse(cannot_carry_on(spec, &error)),
+                        Ok(_) => Decision::Refuse(finished_other_spec(dir)),
+                    }
+                }
+                _ => Decision::Refuse(finished_other_spec(dir)),
             };
         }
         Completeness::Partial(reason) => reason,
@@ -334,9 +340,14 @@ pub(super) fn decide(dir: &Path, spec: &ExperimentSpec) -> Decision {
                 Decision::Rerun { reason }
             }
         }
-        Some(theirs) if same_but_budget(&theirs, spec) => Decision::CarryOn {
-            reason,
-            checkpointed,
+        // Judged as `set_budget` will judge it when the sweep acts, so that a change it
+        // would refuse (below the run's checkpoint, say) is refused here.
+        Some(theirs) if same_but_budget(&theirs, spec) => match check_budget(dir, spec.evals) {
+            Ok(change) => Decision::CarryOn {
+                reason,
+                checkpointed: change.map_or(checkpointed, |c| c.checkpoint_at.is_some()),
+            },
+            Err(error) => Decision::Refuse(cannot_carry_on(spec, &error)),
         },
         Some(_) if damaged => Decision::Refuse(finished_other_spec(dir)),
         // One stopped before its first checkpoint loses at most its initial population.
@@ -355,6 +366,14 @@ fn same_but_budget(theirs: &ExperimentSpec, spec: &ExperimentSpec) -> bool {
     let mut budget_aside = theirs.clone();
     budget_aside.evals = spec.evals;
     budget_aside == *spec
+}
+
+/// The error names the folder or its spec.toml.
+fn cannot_carry_on(spec: &ExperimentSpec, error: &ResultsError) -> String {
+    format!(
+        "cannot be carried on to {} evaluations: {error}",
+        spec.evals
+    )
 }
 
 fn finished_other_spec(dir: &Path) -> String {
@@ -710,7 +729,15 @@ mod tests {
         let dir = tempfile::tempdir().expect("temp dir");
         let out = dir.path().join("sweep");
         let args = |evals: &str, sigma: &str| {
-            let flags = ["--algos", "mape-iso", "--seeds", "1"];
+            // Loops of 2 iterations: checkpoints at 100 and 200 evaluations.
+            let flags = [
+                "--algos",
+                "mape-iso",
+                "--seeds",
+                "1",
+                "--iterations-per-loop",
+                "2",
+            ];
             small_sweep(
                 &out,
                 &[&flags[..], &["--evals", evals, "--sigma", sigma]].concat(),
@@ -736,11 +763,28 @@ mod tests {
             decision("300", "0.2"),
             Decision::Refuse(why) if why.contains("finished run of a different spec")
         ));
+        // A smaller budget would throw a finished run's results away.
+        assert!(matches!(
+            decision("250", "0.1"),
+            Decision::Refuse(why) if why.contains("evals 250 is below the 300 the run finished with")
+        ));
         // Deciding writes nothing (a sweep's --status is only this).
         assert!(files(&run) == finished, "deciding changed the folder");
 
         std::fs::remove_file(run.join("archive.csv")).expect("remove");
         assert!(matches!(decision("300", "0.1"), Decision::Resume { .. }));
+        // Interrupted past the sweep's budget: down to it only from a checkpoint before it.
+        assert!(matches!(
+            decision("250", "0.1"),
+            Decision::CarryOn {
+                checkpointed: true,
+                ..
+            }
+        ));
+        assert!(matches!(
+            decision("150", "0.1"),
+            Decision::Refuse(why) if why.contains("below the 200 evaluations of the run's last checkpoint")
+        ));
         assert!(matches!(
             decision("300", "0.2"),
             Decision::Refuse(why) if why.contains("interrupted run of a different spec")

@@ -47,6 +47,29 @@ pub struct BudgetChange {
 /// atomically after it.
 pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, ResultsError> {
     let _lock = lock_dir(dir)?;
+    let Some(plan) = plan(dir, evals)? else {
+        return Ok(None);
+    };
+    let files = ArchiveFiles::in_dir(dir);
+    remove_present([files.csv, files.params])?;
+    checkpoint::write_atomically(dir, SPEC_FILE, plan.spec_text.as_bytes())?;
+    Ok(Some(plan.change))
+}
+
+/// What [`set_budget`] would change in `dir`, or why it would refuse, found without
+/// writing anything (nor taking the folder's lock): `sweep --status` says it before a
+/// sweep acts.
+pub fn check_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, ResultsError> {
+    Ok(plan(dir, evals)?.map(|plan| plan.change))
+}
+
+/// A budget change found possible: what it changes, and the new `spec.toml`.
+struct Plan {
+    change: BudgetChange,
+    spec_text: String,
+}
+
+fn plan(dir: &Path, evals: u64) -> Result<Option<Plan>, ResultsError> {
     let (spec_path, text) = read_spec_text(dir)?;
     let spec = parse_spec(&spec_path, &text)?;
     if spec.evals == evals {
@@ -59,8 +82,7 @@ pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, Result
     let mut wanted = spec.clone();
     wanted.evals = evals;
     wanted.validate().map_err(|e| refuse(e.to_string()))?;
-    let files = ArchiveFiles::in_dir(dir);
-    let finished = files.csv.exists();
+    let finished = ArchiveFiles::in_dir(dir).csv.exists();
     let checkpoint = match read_checkpoint(dir, &wanted) {
         Ok(checkpoint) => Some(checkpoint),
         Err(CheckpointError::Missing(_)) if !finished => None,
@@ -74,20 +96,20 @@ pub fn set_budget(dir: &Path, evals: u64) -> Result<Option<BudgetChange>, Result
             spec.evals
         )));
     }
-    let wanted_text = toml::to_string(&wanted).map_err(|e| refuse(e.to_string()))?;
+    let spec_text = toml::to_string(&wanted).map_err(|e| refuse(e.to_string()))?;
     // The check `Interrupted::load` makes of the new spec: the checkpoint is this run's
     // and the new budget has not been passed.
     if let Some(checkpoint) = &checkpoint {
-        check_same_run(&spec_path, &wanted, &wanted_text, checkpoint)?;
+        check_same_run(&spec_path, &wanted, &spec_text, checkpoint)?;
     }
-    let checkpoint_at = checkpoint.as_ref().map(|c| c.evaluations);
-    remove_present([files.csv, files.params])?;
-    checkpoint::write_atomically(dir, SPEC_FILE, wanted_text.as_bytes())?;
-    Ok(Some(BudgetChange {
-        from: spec.evals,
-        to: evals,
-        finished,
-        checkpoint_at,
+    Ok(Some(Plan {
+        change: BudgetChange {
+            from: spec.evals,
+            to: evals,
+            finished,
+            checkpoint_at: checkpoint.as_ref().map(|c| c.evaluations),
+        },
+        spec_text,
     }))
 }
 
