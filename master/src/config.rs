@@ -71,6 +71,15 @@ impl Algo {
             Algo::Dde => "dde",
         }
     }
+
+    /// Whether the algorithm learns a manifold (an autoencoder, or PoMS-PCA's PCA), so
+    /// that the spec's `[manifold]` settings change what it does.
+    pub fn uses_manifold(self) -> bool {
+        matches!(
+            self,
+            Algo::Poms | Algo::PomsNoJacobian | Algo::PomsPca | Algo::Dde
+        )
+    }
 }
 
 impl fmt::Display for Algo {

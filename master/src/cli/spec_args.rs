@@ -1,4 +1,5 @@
-//! The flags that describe an experiment, shared by `run` and `submit`.
+//! The flags that describe an experiment, shared by `run` and `submit`; `sweep` shares the
+//! manifold methods' ones ([`ManifoldArgs`]).
 
 use std::path::PathBuf;
 
@@ -6,8 +7,8 @@ use anyhow::Context;
 use clap::Args;
 use poms_envs::EnvKind;
 use poms_master::config::{
-    Algo, ExperimentSpec, LatentCovariance, LatentSpread, Mixing, MixingErrors, TrainSchedule,
-    parse_name,
+    Algo, ExperimentSpec, LatentCovariance, LatentSpread, ManifoldConfig, Mixing, MixingErrors,
+    TrainSchedule, parse_name,
 };
 use poms_master::presets;
 
@@ -49,38 +50,9 @@ pub struct SpecArgs {
     /// Standard deviation of mape-iso's parameter-space mutation [default: 0.1].
     #[arg(long, allow_negative_numbers = true)]
     sigma: Option<f64>,
-    /// σ_Θ of the PoMS family: a variance in Σ_Z, a standard deviation in parameter space
-    /// [default: the env's paper value].
-    #[arg(long, allow_negative_numbers = true)]
-    sigma_theta: Option<f64>,
-    /// Latent covariance: paper (Σ_Z = Jᵀ σ_Θ J) or pinv (Σ_Z = σ_Θ (JᵀJ)⁻¹) [default: paper].
-    #[arg(long)]
-    latent_covariance: Option<LatentCovariance>,
-    /// AE/PCA latent size [default: the env's paper value].
-    #[arg(long)]
-    latent_size: Option<usize>,
-    /// AE hidden width [default: 100].
-    #[arg(long)]
-    hidden_size: Option<usize>,
-    /// AE training schedule: paper, authors (the authors' code) or fast [default: paper].
-    #[arg(long, value_parser = parse_name::<TrainSchedule>)]
-    ae_schedule: Option<TrainSchedule>,
-    /// AE Adam learning rate [default: the schedule's; paper 1e-5].
-    #[arg(long)]
-    ae_learning_rate: Option<f64>,
-    /// AE epochs per refit, at most [default: the schedule's; paper 20,000].
-    #[arg(long)]
-    ae_max_epochs: Option<u64>,
-    /// Region-based mixing's errors: rescored (paper) or at-insertion (authors' code)
-    /// [default: rescored].
-    #[arg(long, value_parser = parse_name::<MixingErrors>)]
-    mixing_errors: Option<MixingErrors>,
-    /// region or latent [default: poms, poms-pca region; poms-no-jacobian latent].
-    #[arg(long, value_parser = parse_name::<Mixing>)]
-    mixing: Option<Mixing>,
-    /// PoMS-no-jacobian's latent spread: range (paper) or std (authors' code) [default: range].
-    #[arg(long, value_parser = parse_name::<LatentSpread>)]
-    latent_spread: Option<LatentSpread>,
+    // The manifold methods' flags.
+    #[command(flatten)]
+    manifold: ManifoldArgs,
 }
 
 impl SpecArgs {
@@ -101,16 +73,7 @@ impl SpecArgs {
             || self.iterations_per_loop.is_some()
             || self.batch_size.is_some()
             || self.sigma.is_some()
-            || self.sigma_theta.is_some()
-            || self.latent_covariance.is_some()
-            || self.latent_size.is_some()
-            || self.hidden_size.is_some()
-            || self.ae_schedule.is_some()
-            || self.ae_learning_rate.is_some()
-            || self.ae_max_epochs.is_some()
-            || self.mixing_errors.is_some()
-            || self.mixing.is_some()
-            || self.latent_spread.is_some()
+            || self.manifold.any_given()
     }
 
     /// The spec: the preset or config file (else the paper's schedule), then every flag
@@ -153,7 +116,66 @@ impl SpecArgs {
         if let Some(v) = self.sigma {
             spec.sigma = v;
         }
-        let m = &mut spec.manifold;
+        self.manifold.apply(&mut spec.manifold);
+        Ok(spec)
+    }
+}
+
+/// The flags of the manifold methods (PoMS and its variants, DDE), shared by `run`,
+/// `submit` and `sweep`.
+#[derive(Debug, Clone, Args)]
+pub struct ManifoldArgs {
+    /// σ_Θ of the PoMS family: a variance in Σ_Z, a standard deviation in parameter space
+    /// [default: the env's paper value].
+    #[arg(long, allow_negative_numbers = true)]
+    sigma_theta: Option<f64>,
+    /// Latent covariance: paper (Σ_Z = Jᵀ σ_Θ J) or pinv (Σ_Z = σ_Θ (JᵀJ)⁻¹) [default: paper].
+    #[arg(long)]
+    latent_covariance: Option<LatentCovariance>,
+    /// AE/PCA latent size [default: the env's paper value].
+    #[arg(long)]
+    latent_size: Option<usize>,
+    /// AE hidden width [default: 100].
+    #[arg(long)]
+    hidden_size: Option<usize>,
+    /// AE training schedule: paper, authors (the authors' code) or fast [default: paper].
+    #[arg(long, value_parser = parse_name::<TrainSchedule>)]
+    ae_schedule: Option<TrainSchedule>,
+    /// AE Adam learning rate [default: the schedule's; paper 1e-5].
+    #[arg(long)]
+    ae_learning_rate: Option<f64>,
+    /// AE epochs per refit, at most [default: the schedule's; paper 20,000].
+    #[arg(long)]
+    ae_max_epochs: Option<u64>,
+    /// Region-based mixing's errors: rescored (paper) or at-insertion (authors' code)
+    /// [default: rescored].
+    #[arg(long, value_parser = parse_name::<MixingErrors>)]
+    mixing_errors: Option<MixingErrors>,
+    /// region or latent [default: poms, poms-pca region; poms-no-jacobian latent].
+    #[arg(long, value_parser = parse_name::<Mixing>)]
+    mixing: Option<Mixing>,
+    /// PoMS-no-jacobian's latent spread: range (paper) or std (authors' code) [default: range].
+    #[arg(long, value_parser = parse_name::<LatentSpread>)]
+    latent_spread: Option<LatentSpread>,
+}
+
+impl ManifoldArgs {
+    /// Whether any of these flags was given.
+    pub fn any_given(&self) -> bool {
+        self.sigma_theta.is_some()
+            || self.latent_covariance.is_some()
+            || self.latent_size.is_some()
+            || self.hidden_size.is_some()
+            || self.ae_schedule.is_some()
+            || self.ae_learning_rate.is_some()
+            || self.ae_max_epochs.is_some()
+            || self.mixing_errors.is_some()
+            || self.mixing.is_some()
+            || self.latent_spread.is_some()
+    }
+
+    /// Sets every field of `m` whose flag was given.
+    pub fn apply(&self, m: &mut ManifoldConfig) {
         if let Some(v) = self.sigma_theta {
             m.sigma_theta = Some(v);
         }
@@ -184,6 +206,5 @@ impl SpecArgs {
         if let Some(v) = self.latent_spread {
             m.latent_spread = v;
         }
-        Ok(spec)
     }
 }

@@ -30,6 +30,7 @@ use poms_master::results::budget::{check_budget, set_budget};
 use poms_master::results::{ResultsError, in_use, lock_dir, remove_run_files};
 
 use super::run::{execute, resume};
+use super::spec_args::ManifoldArgs;
 
 /// Flags of `sweep`; the schedule flags mean what they mean for `run`.
 #[derive(Debug, Args)]
@@ -76,6 +77,11 @@ pub struct SweepArgs {
     /// Standard deviation of parameter-space mutation (mape-iso).
     #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
     sigma: f64,
+    // The manifold methods' flags, as for `run`: they go into the specs of the grid's
+    // manifold methods (poms, poms-no-jacobian, poms-pca, dde) only, so the other
+    // algorithms' runs stay those of a sweep without them.
+    #[command(flatten)]
+    manifold: ManifoldArgs,
     /// Print where each run of the grid stands (finished, running in another process,
     /// interrupted, not started) and what a sweep would do with it; run nothing.
     #[arg(long, conflicts_with = "master")]
@@ -169,12 +175,21 @@ impl SweepArgs {
         spec.iterations_per_loop = self.iterations_per_loop;
         spec.batch_size = self.batch_size;
         spec.sigma = self.sigma;
+        if algo.uses_manifold() {
+            self.manifold.apply(&mut spec.manifold);
+        }
         spec
     }
 
     /// Every (algorithm, seed) spec, algorithm-major, each validated (and, run in this
     /// process, its memory estimate checked) before anything runs.
     fn plan(&self) -> anyhow::Result<Vec<ExperimentSpec>> {
+        if self.manifold.any_given() && !self.algos.iter().any(|algo| algo.uses_manifold()) {
+            bail!(
+                "the manifold flags (--ae-schedule, --latent-spread, ...) change only poms, \
+                 poms-no-jacobian, poms-pca and dde, and --algos has none of them"
+            );
+        }
         let mut plan = Vec::new();
         for &algo in &self.algos {
             for &seed in &self.seeds.0 {
@@ -502,6 +517,7 @@ mod tests {
     use clap::Parser;
 
     use super::*;
+    use poms_master::config::{LatentSpread, ManifoldConfig, TrainSchedule};
 
     #[derive(Debug, Parser)]
     struct Wrapper {
@@ -722,6 +738,46 @@ mod tests {
                 ..Tally::default()
             }
         );
+    }
+
+    #[test]
+    fn manifold_flags_go_to_the_manifold_methods_only() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let flags = [
+            "--algos",
+            "poms-no-jacobian,mape-iso,dde",
+            "--seeds",
+            "1",
+            "--ae-schedule",
+            "fast",
+            "--latent-spread",
+            "std",
+        ];
+        let runs = small_sweep(dir.path(), &flags)
+            .runs_in(dir.path())
+            .expect("plan");
+        let by_algo = |algo: Algo| {
+            let (spec, _) = runs
+                .iter()
+                .find(|(s, _)| s.algo == algo)
+                .expect("in the grid");
+            spec.manifold.clone()
+        };
+        for algo in [Algo::PomsNoJacobian, Algo::Dde] {
+            let m = by_algo(algo);
+            assert_eq!(
+                (m.schedule, m.latent_spread),
+                (TrainSchedule::Fast, LatentSpread::Std)
+            );
+        }
+        assert_eq!(by_algo(Algo::MapeIso), ManifoldConfig::default());
+        let error = small_sweep(
+            dir.path(),
+            &["--algos", "mape-iso,ps-uniform", "--ae-schedule", "fast"],
+        )
+        .runs_in(dir.path())
+        .expect_err("no manifold method in the grid");
+        assert!(error.to_string().contains("--algos has none"), "{error}");
     }
 
     #[test]
