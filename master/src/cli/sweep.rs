@@ -386,7 +386,7 @@ fn same_but_budget(theirs: &ExperimentSpec, spec: &ExperimentSpec) -> bool {
 /// The error names the folder or its spec.toml.
 fn cannot_carry_on(spec: &ExperimentSpec, error: &ResultsError) -> String {
     format!(
-        "cannot be carried on to {} evaluations: {error}",
+        "the run there cannot be carried on to {} evaluations: {error}",
         spec.evals
     )
 }
