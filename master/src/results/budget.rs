@@ -69,6 +69,8 @@ struct Plan {
     spec_text: String,
 }
 
+/// The one judgement of [`set_budget`] and [`check_budget`]: `None` when the budget already
+/// is `evals`, else the change, or why it is refused.
 fn plan(dir: &Path, evals: u64) -> Result<Option<Plan>, ResultsError> {
     let (spec_path, text) = read_spec_text(dir)?;
     let spec = parse_spec(&spec_path, &text)?;
