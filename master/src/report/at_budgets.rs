@@ -102,6 +102,7 @@ mod tests {
             grid: None,
             cells: Vec::new(),
             has_archive: false,
+            settings: Vec::new(),
         }
     }
 

@@ -80,6 +80,24 @@ pub enum ReportError {
     /// Drawing a figure failed.
     #[error("drawing a figure: {0}")]
     Plot(String),
+    /// Runs a report would pool as the seeds of one algorithm differ in more than their
+    /// seed and budget, or two of them have the same seed.
+    #[error(
+        "{first} and {second} are both {env}/{algo}, but {problem}: a report pools runs that \
+         differ only in seed and budget; report them separately"
+    )]
+    Pooled {
+        /// The env.
+        env: String,
+        /// The algorithm, with its variant.
+        algo: String,
+        /// One run folder.
+        first: PathBuf,
+        /// The other.
+        second: PathBuf,
+        /// How they differ.
+        problem: String,
+    },
     /// The requested heatmap axes are not in the env's grid.
     #[error("heatmap axes {wanted:?} are not two different axes of {env} (axes: {known})")]
     HeatmapAxes {
@@ -164,6 +182,11 @@ pub fn build_report(
             .or_default()
             .push(run);
         summary.runs += 1;
+    }
+    for (env, algos) in &by_env {
+        for (algo, list) in algos {
+            check_pooled(env, algo, list)?;
+        }
     }
     std::fs::create_dir_all(out).map_err(|e| ReportError::io(out, e))?;
 
@@ -346,6 +369,57 @@ fn write_env_table(
         }
     }
     markdown.push('\n');
+}
+
+/// The runs of one line of the report are seeds of one setting: no seed twice (a copy, or
+/// two budgets of one run), and nothing but seed and budget differs (two schedules, say).
+fn check_pooled(env: &str, algo: &str, runs: &[Run]) -> Result<(), ReportError> {
+    let pooled = |first: &Run, second: &Run, problem: String| ReportError::Pooled {
+        env: env.to_owned(),
+        algo: algo.to_owned(),
+        first: first.dir.clone(),
+        second: second.dir.clone(),
+        problem,
+    };
+    let mut by_seed: BTreeMap<u64, &Run> = BTreeMap::new();
+    for run in runs {
+        if let Some(other) = by_seed.insert(run.seed, run) {
+            return Err(pooled(other, run, format!("both are seed {}", run.seed)));
+        }
+    }
+    let Some(first) = runs.first() else {
+        return Ok(());
+    };
+    for run in &runs[1..] {
+        if let Some((field, theirs, ours)) = first_difference(&first.settings, &run.settings) {
+            return Err(pooled(
+                first,
+                run,
+                format!("`{field}` is {theirs} in the one and {ours} in the other"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The first field (by name) whose value differs between two sorted settings lists, with
+/// both values (`unset` where one has no such field).
+fn first_difference(
+    a: &[(String, String)],
+    b: &[(String, String)],
+) -> Option<(String, String, String)> {
+    let find = |list: &[(String, String)], field: &str| {
+        list.iter()
+            .find(|(name, _)| name == field)
+            .map_or_else(|| "unset".to_owned(), |(_, value)| value.clone())
+    };
+    let mut fields: Vec<&String> = a.iter().chain(b).map(|(name, _)| name).collect();
+    fields.sort();
+    fields.dedup();
+    fields.into_iter().find_map(|field| {
+        let (x, y) = (find(a, field), find(b, field));
+        (x != y).then(|| (field.clone(), x, y))
+    })
 }
 
 fn run_key(run: &Run) -> RunKey<'_> {

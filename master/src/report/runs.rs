@@ -47,6 +47,9 @@ pub struct Run {
     pub cells: Vec<Vec<usize>>,
     /// Whether the archive export exists.
     pub has_archive: bool,
+    /// What must be equal in the runs a report pools as seeds of one algorithm
+    /// ([`pooled_settings`]).
+    pub settings: Vec<(String, String)>,
 }
 
 impl Run {
@@ -119,24 +122,52 @@ const VARIANT_FIELDS: [(&str, &str); 5] = [
     ("latent_covariance", "paper"),
 ];
 
-/// `algo` with its manifold variant, if it has one (see [`VARIANT_FIELDS`]).
+/// Numbers of the manifold table that set a run apart too, when given: `(field, label,
+/// the value that is no variant)`; `None` for the fields a run leaves out to take the
+/// env's or the schedule's value.
+const NUMERIC_VARIANT_FIELDS: [(&str, &str, Option<f64>); 9] = [
+    ("sigma_theta", "σ_Θ", None),
+    ("latent_size", "latent", None),
+    ("hidden_size", "hidden", Some(100.0)),
+    ("learning_rate", "lr", None),
+    ("max_epochs", "epochs ≤", None),
+    ("batch_size", "AE batch", Some(64.0)),
+    ("stop_window", "window", None),
+    ("stop_slope", "slope", None),
+    ("test_share", "held out", Some(0.3)),
+];
+
+/// Whether the algorithm named `algo` learns a manifold, so that its spec's manifold table
+/// changes what it does.
+fn learns(algo: &str) -> bool {
+    algo.starts_with("poms") || algo == "dde"
+}
+
+/// `algo` with its manifold variant, if it has one (see [`VARIANT_FIELDS`] and
+/// [`NUMERIC_VARIANT_FIELDS`]).
 fn variant_label(table: &toml::Table, algo: &str) -> String {
-    let learns = algo.starts_with("poms") || algo == "dde";
     let manifold = table.get("manifold").and_then(toml::Value::as_table);
-    let (true, Some(manifold)) = (learns, manifold) else {
+    let (true, Some(manifold)) = (learns(algo), manifold) else {
         return algo.to_owned();
     };
-    let differs: Vec<String> = VARIANT_FIELDS
-        .iter()
-        .filter_map(|(field, default)| {
-            let value = manifold.get(*field)?.as_str()?;
-            (value != *default).then(|| match *field {
-                "mixing" => format!("mixing {value}"),
-                "latent_covariance" => format!("{value} Σ_Z"),
-                _ => value.to_owned(),
-            })
+    let choices = VARIANT_FIELDS.iter().filter_map(|(field, default)| {
+        let value = manifold.get(*field)?.as_str()?;
+        (value != *default).then(|| match *field {
+            "mixing" => format!("mixing {value}"),
+            "latent_covariance" => format!("{value} Σ_Z"),
+            _ => value.to_owned(),
         })
-        .collect();
+    });
+    let numbers = NUMERIC_VARIANT_FIELDS
+        .iter()
+        .filter_map(|(field, label, plain)| {
+            let value = manifold.get(*field)?;
+            let number = value
+                .as_float()
+                .or_else(|| value.as_integer().map(|v| v as f64))?;
+            (Some(number) != *plain).then(|| format!("{label} {value}"))
+        });
+    let differs: Vec<String> = choices.chain(numbers).collect();
     if differs.is_empty() {
         algo.to_owned()
     } else {
@@ -144,24 +175,64 @@ fn variant_label(table: &toml::Table, algo: &str) -> String {
     }
 }
 
+/// What must be equal in the runs a report pools as the seeds of one algorithm: every
+/// field of the spec but the env, the algorithm, the seeds and the budget, each as
+/// `(name, value)`, sorted; the manifold table's fields only for the algorithms that
+/// learn one (the others ignore it).
+fn pooled_settings(table: &toml::Table) -> Vec<(String, String)> {
+    let learner = table
+        .get("algo")
+        .and_then(toml::Value::as_str)
+        .is_some_and(learns);
+    let mut settings = Vec::new();
+    for (key, value) in table {
+        match (key.as_str(), value.as_table()) {
+            ("env" | "algo" | "seed" | "task_seed" | "evals", _) => {}
+            ("manifold", Some(manifold)) => {
+                if learner {
+                    for (field, value) in manifold {
+                        settings.push((format!("manifold.{field}"), value.to_string()));
+                    }
+                }
+            }
+            _ => settings.push((key.clone(), value.to_string())),
+        }
+    }
+    settings.sort();
+    settings
+}
+
 /// The fields of `spec.toml` a report needs: `(env, algo, seed, evals)`, `algo` with its
 /// manifold variant when it has one (`poms [authors, at-insertion]`).
 pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), ReportError> {
+    let (path, table) = read_spec_table(dir)?;
+    spec_fields(&path, &table)
+}
+
+/// `dir/spec.toml` as a table.
+fn read_spec_table(dir: &Path) -> Result<(PathBuf, toml::Table), ReportError> {
     let path = dir.join("spec.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| ReportError::io(&path, e))?;
-    let table: toml::Table = text
+    let table = text
         .parse()
         .map_err(|e: toml::de::Error| ReportError::Format {
             path: path.clone(),
             problem: e.to_string(),
         })?;
+    Ok((path, table))
+}
+
+fn spec_fields(
+    path: &Path,
+    table: &toml::Table,
+) -> Result<(String, String, u64, u64), ReportError> {
     let string = |key: &str| {
         table
             .get(key)
             .and_then(toml::Value::as_str)
             .map(str::to_owned)
             .ok_or_else(|| ReportError::Format {
-                path: path.clone(),
+                path: path.to_owned(),
                 problem: format!("no string field `{key}`"),
             })
     };
@@ -171,11 +242,11 @@ pub fn read_spec_fields(dir: &Path) -> Result<(String, String, u64, u64), Report
             .and_then(toml::Value::as_integer)
             .and_then(|v| u64::try_from(v).ok())
             .ok_or_else(|| ReportError::Format {
-                path: path.clone(),
+                path: path.to_owned(),
                 problem: format!("no non-negative integer field `{key}`"),
             })
     };
-    let algo = variant_label(&table, &string("algo")?);
+    let algo = variant_label(table, &string("algo")?);
     Ok((string("env")?, algo, integer("seed")?, integer("evals")?))
 }
 
@@ -281,7 +352,8 @@ pub fn read_archive_bins(dir: &Path, axes: usize) -> Result<Option<Vec<Vec<usize
 
 /// Reads one run folder.
 pub fn read_run(dir: &Path) -> Result<Run, ReportError> {
-    let (env, algo, seed, budget) = read_spec_fields(dir)?;
+    let (path, table) = read_spec_table(dir)?;
+    let (env, algo, seed, budget) = spec_fields(&path, &table)?;
     let rows = read_coverage(dir)?;
     let grid = env.parse::<EnvKind>().ok().map(|kind| kind.spec().grid);
     let (cells, has_archive) = match grid {
@@ -301,6 +373,7 @@ pub fn read_run(dir: &Path) -> Result<Run, ReportError> {
         grid,
         cells,
         has_archive,
+        settings: pooled_settings(&table),
     })
 }
 

@@ -325,5 +325,61 @@ fn a_manifold_variant_is_reported_apart_from_the_default() {
     );
     // Algorithms that learn nothing ignore the manifold table.
     assert_eq!(label(&write("iso", &iso)), "mape-iso");
+    // Numbers given in the manifold table are named too; a default one is not.
+    let mut sized = plain.clone();
+    sized.manifold.sigma_theta = Some(0.05);
+    sized.manifold.latent_size = Some(20);
+    sized.manifold.test_share = 0.3;
+    assert_eq!(label(&write("sized", &sized)), "poms [σ_Θ 0.05, latent 20]");
+    let mut wide = plain.clone();
+    wide.manifold.hidden_size = 50;
+    assert_eq!(label(&write("wide", &wide)), "poms [hidden 50]");
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn runs_of_two_settings_or_one_seed_twice_are_not_pooled() {
+    let report = |root: &Path| {
+        build_report(
+            &[root.to_path_buf()],
+            &root.join("report"),
+            &ReportOptions::default(),
+        )
+    };
+    let problem = |root: &Path| match report(root) {
+        Err(ReportError::Pooled { problem, .. }) => problem,
+        other => panic!("{other:?}"),
+    };
+    // The same seed twice (a copy of a run, or two budgets of one).
+    let dir = tempfile::tempdir().expect("temp dir");
+    synthetic_run(&dir.path().join("a"), "mape-iso", 1, 0.1, false);
+    synthetic_run(&dir.path().join("b"), "mape-iso", 1, 0.1, false);
+    assert_eq!(problem(dir.path()), "both are seed 1");
+
+    // Two seeds of two schedules.
+    let dir = tempfile::tempdir().expect("temp dir");
+    for seed in [1, 2] {
+        synthetic_run(dir.path(), "poms", seed, 0.1, true);
+    }
+    let mut other = ExperimentSpec::paper(EnvKind::Striker2d, Algo::Poms, 4000, 2);
+    other.iterations_per_loop = 20;
+    std::fs::write(
+        dir.path().join("striker2d-poms-seed2/spec.toml"),
+        toml::to_string(&other).expect("spec"),
+    )
+    .expect("spec");
+    assert_eq!(
+        problem(dir.path()),
+        "`iterations_per_loop` is 100 in the one and 20 in the other"
+    );
+    // Apart from that, seeds of one setting are pooled, whatever their budgets.
+    other.iterations_per_loop = 100;
+    other.evals = 8000;
+    std::fs::write(
+        dir.path().join("striker2d-poms-seed2/spec.toml"),
+        toml::to_string(&other).expect("spec"),
+    )
+    .expect("spec");
+    let summary = report(dir.path()).expect("pooled");
+    assert_eq!(summary.runs, 2);
 }
