@@ -47,8 +47,8 @@ pub struct Run {
     pub cells: Vec<Vec<usize>>,
     /// Whether the archive export exists.
     pub has_archive: bool,
-    /// What must be equal in the runs a report pools as seeds of one algorithm
-    /// ([`pooled_settings`]).
+    /// What must be equal in the runs a report pools as seeds of one algorithm: every
+    /// field of the spec but env, algorithm, seeds and budget, as `(name, value)`, sorted.
     pub settings: Vec<(String, String)>,
 }
 
