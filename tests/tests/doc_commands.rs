@@ -475,6 +475,42 @@ static TABLE: &[Entry] = &[
         )
         .prepare(|dir| copy_kept_runs(dir, "kicker200k"))]),
     },
+    Entry {
+        doc: "poms-master sweep --env bipedal-kicker --algos poms-no-jacobian --latent-spread std --seeds 1..5 --evals 20000 --iterations-per-loop 20 --threads 1 --out results/kicker-std",
+        // One seed, two short loops: the flag reaches the spec and the run is the variant.
+        how: How::Run(&[wait(
+            &[(
+                "--seeds 1..5 --evals 20000 --iterations-per-loop 20",
+                concat!("--seeds 1..1 ", small!("150")),
+            )],
+            &[
+                Stdout("sweep done: 1 runs in results/kicker-std"),
+                FileHas(
+                    "results/kicker-std/bipedal-kicker-poms-no-jacobian-seed1/spec.toml",
+                    "latent_spread = \"std\"",
+                ),
+            ],
+        )]),
+    },
+    Entry {
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/kicker-std docs/results/runs/kicker/bipedal-kicker-mape-iso-seed* docs/results/runs/kicker/bipedal-kicker-poms-no-jacobian-seed* docs/results/runs/kicker/bipedal-kicker-ps-uniform-seed* --out docs/results/kicker-std --at 6000,10000,14000",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout("report of 20 runs written to docs/results/kicker-std"),
+                FileHas(
+                    "docs/results/kicker-std/report.md",
+                    "| poms-no-jacobian [std] † | 5 | 20000 | 10.34 |",
+                ),
+                Png("docs/results/kicker-std/coverage-bipedal-kicker.png"),
+            ],
+        )
+        .prepare(|dir| {
+            copy_kept_runs(dir, "kicker-std");
+            copy_kept_runs(dir, "kicker");
+        })]),
+    },
     // ---- README.md, docs/deployment.md: the token -------------------------------------
     Entry {
         doc: "cp deploy/poms.env.example deploy/poms.env",
