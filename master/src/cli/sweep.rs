@@ -327,19 +327,14 @@ pub(super) fn decide(dir: &Path, spec: &ExperimentSpec) -> Decision {
     }
     let reason = match completeness(dir, spec.env, spec.evals) {
         Completeness::Missing => return Decision::Run,
-        Completeness::Complete { evaluations } => {
-            return match read_folder_spec(dir) {
-                Some(theirs) if theirs == *spec => Decision::Skip { evaluations },
-                // Finished past the sweep's budget: the refusal says why it stays.
-                Some(theirs) if same_but_budget(&theirs, spec) => {
-                    match check_budget(dir, spec.evals) {
-                        Err(error) => Decision::Refuse(cannot_carry_on(spec, &error)),
-                        Ok(_) => Decision::Refuse(finished_other_spec(dir)),
-                    }
-                }
-                _ => Decision::Refuse(finished_other_spec(dir)),
-            };
-        }
+        Completeness::Complete { evaluations } => match read_folder_spec(dir) {
+            Some(theirs) if theirs == *spec => return Decision::Skip { evaluations },
+            // Finished past the sweep's budget: judged below as every budget change is.
+            Some(theirs) if same_but_budget(&theirs, spec) => {
+                format!("finished at {evaluations} evaluations")
+            }
+            _ => return Decision::Refuse(finished_other_spec(dir)),
+        },
         Completeness::Partial(reason) => reason,
     };
     let theirs = read_folder_spec(dir);
