@@ -484,7 +484,7 @@ static TABLE: &[Entry] = &[
                 concat!("--seeds 1..1 ", small!("150")),
             )],
             &[
-                Stdout("sweep done: 1 runs in results/kicker-std"),
+                Stdout("sweep done: 1 run in results/kicker-std"),
                 FileHas(
                     "results/kicker-std/bipedal-kicker-poms-no-jacobian-seed1/spec.toml",
                     "latent_spread = \"std\"",

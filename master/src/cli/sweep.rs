@@ -223,6 +223,15 @@ impl SweepArgs {
     }
 }
 
+/// "1 run", "8 runs": a summary line's count of runs.
+pub(super) fn runs(count: usize) -> String {
+    if count == 1 {
+        "1 run".to_owned()
+    } else {
+        format!("{count} runs")
+    }
+}
+
 pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     let Some(out) = &args.out else {
         let master = args.master.clone().unwrap_or_default();
@@ -231,8 +240,8 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
             super::client::Connection::new(master.clone(), args.token.clone(), args.tls_ca.clone());
         let tally = super::client::sweep_on_master(&connection, &specs)?;
         println!(
-            "sweep done on {master}: {} runs ({} submitted, {} already running, {} already done)",
-            specs.len(),
+            "sweep done on {master}: {} ({} submitted, {} already running, {} already done)",
+            runs(specs.len()),
             tally.submitted,
             tally.joined,
             tally.skipped
@@ -245,8 +254,8 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     super::run::limit_refit_cores(args.threads);
     let tally = run_sweep(&args)?;
     println!(
-        "sweep done: {} runs in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch, {} left to another process)",
-        tally.ran + tally.skipped + tally.rerun + tally.resumed + tally.busy,
+        "sweep done: {} in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch, {} left to another process)",
+        runs(tally.ran + tally.skipped + tally.rerun + tally.resumed + tally.busy),
         out.display(),
         tally.ran,
         tally.skipped,
@@ -518,6 +527,13 @@ mod tests {
     struct Wrapper {
         #[command(flatten)]
         sweep: SweepArgs,
+    }
+
+    #[test]
+    fn one_run_is_not_counted_as_runs() {
+        assert_eq!(runs(1), "1 run");
+        assert_eq!(runs(0), "0 runs");
+        assert_eq!(runs(12), "12 runs");
     }
 
     /// A 2D-Striker sweep of small runs (100 initial policies, batches of 50) into `out`,
