@@ -50,30 +50,15 @@ pub fn write_table(markdown: &mut String, algos: &[(String, Vec<Run>)], at: &[u6
                 .filter_map(|run| coverage_at(run, evaluations))
                 .map(|coverage| 100.0 * coverage)
                 .collect();
-            let _ = write!(markdown, " {} |", cell(&values, runs.len()));
+            let _ = write!(
+                markdown,
+                " {} |",
+                stats::median_range_cell(&values, runs.len(), 2)
+            );
         }
         markdown.push('\n');
     }
     markdown.push('\n');
-}
-
-/// `values` of `of` runs as a table cell.
-fn cell(values: &[f64], of: usize) -> String {
-    let (Some(median), Some(min), Some(max)) = (
-        stats::quantile(values, 0.5),
-        stats::quantile(values, 0.0),
-        stats::quantile(values, 1.0),
-    ) else {
-        return "—".to_owned();
-    };
-    let mut text = format!("{median:.2}");
-    if values.len() > 1 {
-        let _ = write!(text, " ({min:.2}–{max:.2})");
-    }
-    if values.len() < of {
-        let _ = write!(text, ", {} of {of} runs", values.len());
-    }
-    text
 }
 
 #[cfg(test)]
@@ -94,6 +79,7 @@ mod tests {
                 .iter()
                 .map(|&(evaluations, coverage)| CoverageRow {
                     evaluations,
+                    loop_index: None,
                     filled: 0,
                     coverage,
                     parameter_space_share: None,

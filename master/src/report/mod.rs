@@ -22,6 +22,7 @@
 //!   of it its refits took ([`timing`]).
 //!   With [`ReportOptions::at`], a table of every algorithm's coverage at those numbers of
 //!   evaluations follows the first ([`at_budgets`]): partial runs count up to where they got.
+//!   Then the latent methods' mixing ratio, loop by loop ([`mixing`]).
 //! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
 //!   training rows, with the Theil–Sen line that `report.md` quotes ([`refit_cost`]).
 //! - `timing.csv`: those times, one line per refit and one per run, in the format a run
@@ -31,6 +32,7 @@
 
 pub mod at_budgets;
 pub mod mann_whitney;
+pub mod mixing;
 pub mod plots;
 pub mod refit_cost;
 pub mod runs;
@@ -215,6 +217,7 @@ pub fn build_report(
         let algos = order_algorithms(algos);
         write_env_table(&mut markdown, env, &algos, &mut summary);
         at_budgets::write_table(&mut markdown, &algos, &options.at);
+        mixing::write_table(&mut markdown, &algos);
         let timings = read_timings(&algos, &mut summary)?;
         write_timing_table(&mut markdown, &timings);
         for (run, timing) in &timings {

@@ -18,6 +18,9 @@ use crate::output::{ArchiveFiles, read_archive};
 pub struct CoverageRow {
     /// Cumulative evaluations.
     pub evaluations: u64,
+    /// The loop the iteration belongs to (0: the initial population), when the file has
+    /// a `loop` column.
+    pub loop_index: Option<u32>,
     /// Filled cells.
     pub filled: usize,
     /// Coverage in `[0, 1]`.
@@ -277,6 +280,7 @@ pub fn read_coverage(dir: &Path) -> Result<Vec<CoverageRow>, ReportError> {
         ));
     };
     let share = column("parameter_space_share");
+    let loop_column = column("loop");
     let mut rows = Vec::new();
     for (index, line) in lines.enumerate() {
         let line_no = index + 2;
@@ -295,6 +299,10 @@ pub fn read_coverage(dir: &Path) -> Result<Vec<CoverageRow>, ReportError> {
             evaluations: field(evaluations)
                 .parse()
                 .map_err(|e| parse_err("evaluations", &e))?,
+            loop_index: match loop_column.map(field) {
+                None | Some("") => None,
+                Some(v) => Some(v.parse().map_err(|e| parse_err("loop", &e))?),
+            },
             filled: field(filled).parse().map_err(|e| parse_err("filled", &e))?,
             coverage: field(coverage)
                 .parse()

@@ -17,6 +17,27 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     Some(sorted[below] + (sorted[above] - sorted[below]) * fraction)
 }
 
+/// `values`, one per run that has one, of `of` runs, as a table cell: the median with
+/// `decimals` digits and, from two values on, the range in brackets, with how many runs
+/// when not all had a value; `—` for none.
+pub fn median_range_cell(values: &[f64], of: usize, decimals: usize) -> String {
+    let (Some(median), Some(min), Some(max)) = (
+        quantile(values, 0.5),
+        quantile(values, 0.0),
+        quantile(values, 1.0),
+    ) else {
+        return "—".to_owned();
+    };
+    let mut text = format!("{median:.decimals$}");
+    if values.len() > 1 {
+        text.push_str(&format!(" ({min:.decimals$}–{max:.decimals$})"));
+    }
+    if values.len() < of {
+        text.push_str(&format!(", {} of {of} runs", values.len()));
+    }
+    text
+}
+
 /// Median and quartiles of a sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Summary {

@@ -145,6 +145,10 @@ fn renders_every_figure_and_the_table_from_synthetic_runs() {
         .expect("ps row");
     assert!(ps.contains("| 1.0000 | 0 | exact |"), "{ps}");
     assert!(md.contains("| mape-iso | 5 | 4000 |"), "{md}");
+    // The mixing ratio by loop, for the latent method only: loop 0's logged iterations
+    // (2, 3, 4 at 600, 800, 1000 evaluations) average 0.70 + 0.01 · seed.
+    assert!(md.contains("| loop | poms |"), "{md}");
+    assert!(md.contains("| 0 | 0.730 (0.710–0.750) |"), "{md}");
 
     // A copy for looking at by eye: POMS_REPORT_KEEP=DIR keeps the figures.
     if let Ok(keep) = std::env::var("POMS_REPORT_KEEP") {
