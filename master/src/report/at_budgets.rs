@@ -63,33 +63,21 @@ pub fn write_table(markdown: &mut String, algos: &[(String, Vec<Run>)], at: &[u6
 
 #[cfg(test)]
 mod tests {
-    use std::path::PathBuf;
-
     use super::*;
     use crate::report::runs::CoverageRow;
 
     fn run(seed: u64, points: &[(u64, f64)]) -> Run {
-        Run {
-            dir: PathBuf::from(format!("seed{seed}")),
-            env: "striker2d".into(),
-            algo: "mape-iso".into(),
-            seed,
-            budget: 1000,
-            rows: points
-                .iter()
-                .map(|&(evaluations, coverage)| CoverageRow {
-                    evaluations,
-                    loop_index: None,
-                    filled: 0,
-                    coverage,
-                    parameter_space_share: None,
-                })
-                .collect(),
-            grid: None,
-            cells: Vec::new(),
-            has_archive: false,
-            settings: Vec::new(),
-        }
+        let rows = points
+            .iter()
+            .map(|&(evaluations, coverage)| CoverageRow {
+                evaluations,
+                loop_index: None,
+                filled: 0,
+                coverage,
+                parameter_space_share: None,
+            })
+            .collect();
+        Run::with_rows("mape-iso", seed, 1000, rows)
     }
 
     #[test]

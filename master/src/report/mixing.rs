@@ -112,35 +112,23 @@ pub fn write_table(markdown: &mut String, algos: &[(String, Vec<Run>)]) {
 
 #[cfg(test)]
 mod tests {
-    use std::path::PathBuf;
-
     use super::*;
     use crate::report::runs::CoverageRow;
 
     /// A run of `algo` whose rows are `(loop, share)`.
     fn run(algo: &str, seed: u64, rows: &[(u32, Option<f64>)]) -> Run {
-        Run {
-            dir: PathBuf::from(format!("{algo}-seed{seed}")),
-            env: "bipedal-kicker".into(),
-            algo: algo.into(),
-            seed,
-            budget: 1000,
-            rows: rows
-                .iter()
-                .enumerate()
-                .map(|(index, &(loop_index, share))| CoverageRow {
-                    evaluations: 100 * (index as u64 + 1),
-                    loop_index: Some(loop_index),
-                    filled: 0,
-                    coverage: 0.0,
-                    parameter_space_share: share,
-                })
-                .collect(),
-            grid: None,
-            cells: Vec::new(),
-            has_archive: false,
-            settings: Vec::new(),
-        }
+        let rows = rows
+            .iter()
+            .enumerate()
+            .map(|(index, &(loop_index, share))| CoverageRow {
+                evaluations: 100 * (index as u64 + 1),
+                loop_index: Some(loop_index),
+                filled: 0,
+                coverage: 0.0,
+                parameter_space_share: share,
+            })
+            .collect();
+        Run::with_rows(algo, seed, 1000, rows)
     }
 
     #[test]

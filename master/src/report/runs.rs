@@ -66,6 +66,24 @@ impl Run {
         self.rows.last().map_or(0, |r| r.evaluations)
     }
 
+    /// A run of `algo` in `bipedal-kicker`'s folder `ALGO-seedSEED` with the curve `rows`
+    /// and nothing else (no archive, no grid), for the report's unit tests.
+    #[cfg(test)]
+    pub(crate) fn with_rows(algo: &str, seed: u64, budget: u64, rows: Vec<CoverageRow>) -> Self {
+        Self {
+            dir: PathBuf::from(format!("{algo}-seed{seed}")),
+            env: "bipedal-kicker".into(),
+            algo: algo.into(),
+            seed,
+            budget,
+            rows,
+            grid: None,
+            cells: Vec::new(),
+            has_archive: false,
+            settings: Vec::new(),
+        }
+    }
+
     /// Whether the curve reached the budget and the archive was exported.
     pub fn is_complete(&self) -> bool {
         self.has_archive && self.final_evaluations() >= self.budget
