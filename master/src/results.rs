@@ -8,6 +8,7 @@ use poms_envs::Evaluation;
 use poms_proto::v1;
 
 use crate::archive::{GridArchive, Insertion};
+use crate::checkpoint::refit_cache;
 use crate::checkpoint::refit_file::{self, RefitFile};
 use crate::checkpoint::{self, CheckpointError};
 use crate::config::{ExperimentSpec, SpecError};
@@ -468,7 +469,8 @@ fn drive(
     mut log: LogWriter,
     observer: &mut dyn Observer,
 ) -> Result<(), ResultsError> {
-    experiment.keep_refits(Arc::new(RefitFile::new(dir, refit_file::interval()?)));
+    let refits = RefitFile::new(dir, refit_file::interval()?).with_cache(refit_cache::dir()?);
+    experiment.keep_refits(Arc::new(refits));
     let mut go = || -> Result<(), ResultsError> {
         while let Some(step) = experiment.step(evaluator)? {
             let mut all = Fanout(vec![&mut coverage, &mut log, &mut *observer]);

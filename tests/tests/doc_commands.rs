@@ -224,6 +224,37 @@ static TABLE: &[Entry] = &[
         )]),
     },
     Entry {
+        doc: "POMS_REFIT_CACHE=results/refits poms-master sweep --env bipedal-kicker --algos poms --seeds 1..3 --evals 200000 --out results/kicker200k",
+        // One short run fills the cache; the same run into another folder takes its refit
+        // from it and ends with the same archive. The fast schedule: a paper-schedule first
+        // refit runs all 20,000 epochs, minutes on the kicker.
+        how: How::Run(&[
+            wait(
+                &[(
+                    "--seeds 1..3 --evals 200000",
+                    concat!("--seeds 1..1 --ae-schedule fast ", small!("150")),
+                )],
+                &[
+                    Stdout("sweep done: 1 run in results/kicker200k"),
+                    Check(the_refit_cache_holds_a_refit),
+                ],
+            ),
+            wait(
+                &[
+                    (
+                        "--seeds 1..3 --evals 200000",
+                        concat!("--seeds 1..1 --ae-schedule fast ", small!("150")),
+                    ),
+                    ("--out results/kicker200k", "--out results/kicker200k-again"),
+                ],
+                &[
+                    Stdout("sweep done: 1 run in results/kicker200k-again"),
+                    Check(the_run_made_again_has_the_same_archive),
+                ],
+            ),
+        ]),
+    },
+    Entry {
         doc: "poms-master run --preset striker2d-poms",
         // The preset as it is (poms, the `paper` AE schedule), its budget shrunk by flags.
         how: How::Run(&[wait(
@@ -1127,6 +1158,14 @@ fn rewrite(doc: &str, edits: &[(&str, &str)]) -> Result<String, String> {
     Ok(line)
 }
 
+/// Whether `line` starts with an environment assignment (`NAME=value ...`).
+fn starts_with_assignment(line: &str) -> bool {
+    let first = line.split_whitespace().next().unwrap_or_default();
+    first.split_once('=').is_some_and(|(name, _)| {
+        !name.is_empty() && name.chars().all(|c| c == '_' || c.is_ascii_alphanumeric())
+    })
+}
+
 fn tail(text: &str) -> &str {
     const KEEP: usize = 3000;
     let mut start = text.len().saturating_sub(KEEP);
@@ -1145,6 +1184,8 @@ fn run_step(ctx: &mut Ctx, doc: &str, step: &Step) -> Result<(), String> {
     }
     let script = match step.save {
         Save::Var(name) => format!("{line}\nprintf '%s' \"${name}\""),
+        // `exec NAME=value cmd` is not sh: an assignment in front goes through env(1).
+        _ if starts_with_assignment(&line) => format!("exec env {line}"),
         _ => format!("exec {line}"),
     };
     let context = |status: &str, stdout: &str, stderr: &str| {
@@ -1305,6 +1346,35 @@ fn copy_kept_runs(dir: &Path, set: &str) {
                 .expect("copy a kept run file");
         }
     }
+}
+
+fn the_refit_cache_holds_a_refit(ctx: &Ctx, _: &str) -> Result<(), String> {
+    let cache = ctx.dir.join("results/refits");
+    let names: Vec<String> = std::fs::read_dir(&cache)
+        .map_err(|e| format!("{}: {e}", cache.display()))?
+        .filter_map(Result::ok)
+        .map(|entry| entry.file_name().to_string_lossy().into_owned())
+        .collect();
+    if names.len() != 1 || !names[0].starts_with("refit-") {
+        return Err(format!(
+            "{} holds {names:?}, not one refit",
+            cache.display()
+        ));
+    }
+    Ok(())
+}
+
+fn the_run_made_again_has_the_same_archive(ctx: &Ctx, _: &str) -> Result<(), String> {
+    let read = |sweep: &str| {
+        let path = ctx.dir.join(format!(
+            "results/{sweep}/bipedal-kicker-poms-seed1/archive.csv"
+        ));
+        std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))
+    };
+    if read("kicker200k")? != read("kicker200k-again")? {
+        return Err("the run made again with the refit cache has another archive".into());
+    }
+    Ok(())
 }
 
 fn all_is_eight_algorithms(ctx: &Ctx, _: &str) -> Result<(), String> {
@@ -1487,6 +1557,16 @@ fn the_docs_commands_run() {
 }
 
 /// The reading rules, on a page made up for the purpose.
+#[test]
+fn an_assignment_in_front_is_told_from_a_command() {
+    assert!(starts_with_assignment(
+        "POMS_REFIT_CACHE=dir poms-master run"
+    ));
+    assert!(!starts_with_assignment("poms-master run --set a=b"));
+    assert!(!starts_with_assignment("=x poms-master"));
+    assert!(!starts_with_assignment("./x=y"));
+}
+
 #[test]
 fn shell_blocks_are_read_line_by_line() {
     let page = "\

@@ -12,6 +12,7 @@
 //! beside the checkpoint (with Adam's state, which a refit does need mid-way).
 
 pub mod codec;
+pub mod refit_cache;
 pub mod refit_file;
 
 use std::io::Write;
@@ -88,8 +89,18 @@ pub(crate) fn write_atomically(
     name: &str,
     bytes: &[u8],
 ) -> Result<(), CheckpointError> {
+    write_through(dir, name, &format!("{name}.tmp"), bytes)
+}
+
+/// [`write_atomically`] through the temporary file `dir/temporary_name`.
+pub(crate) fn write_through(
+    dir: &Path,
+    name: &str,
+    temporary_name: &str,
+    bytes: &[u8],
+) -> Result<(), CheckpointError> {
     let path = dir.join(name);
-    let temporary = dir.join(format!("{name}.tmp"));
+    let temporary = dir.join(temporary_name);
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| CheckpointError::Io { path, source }

@@ -72,10 +72,12 @@ pub fn remove(dir: &Path) -> Result<(), CheckpointError> {
     super::remove_file(&path_in(dir))
 }
 
-/// The refit snapshots of the experiment in one results folder.
+/// The refit snapshots of the experiment in one results folder, and in the
+/// [refit cache](super::refit_cache) when there is one.
 #[derive(Debug)]
 pub struct RefitFile {
     dir: PathBuf,
+    cache: Option<PathBuf>,
     interval: Duration,
     /// Whether a failed write was reported already (once per run is enough).
     warned: AtomicBool,
@@ -86,41 +88,69 @@ impl RefitFile {
     pub fn new(dir: &Path, interval: Duration) -> Self {
         Self {
             dir: dir.to_owned(),
+            cache: None,
             interval,
             warned: AtomicBool::new(false),
         }
     }
 
-    fn read(&self, shape: &SnapshotShape) -> Result<Option<RefitSnapshot>, String> {
-        use std::io::Read;
-        let path = path_in(&self.dir);
-        let file = match std::fs::File::open(&path) {
-            Ok(file) => file,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(e) => return Err(e.to_string()),
-        };
-        // Weights and both Adam moments, the rows' indices and the curves, with room for
-        // the framing: anything larger is not a snapshot of this refit.
-        let weights = (shape.params * shape.hidden * 2 + shape.hidden * shape.latent * 2) as u64;
-        let most = 16 * weights + 8 * shape.rows as u64 + 24 * shape.max_epochs + (1 << 20);
-        let mut bytes = Vec::new();
-        file.take(most + 1)
-            .read_to_end(&mut bytes)
-            .map_err(|e| e.to_string())?;
-        if bytes.len() as u64 > most {
-            return Err(format!(
-                "it is larger than the {most} bytes this refit's snapshot can take"
-            ));
-        }
-        let message = v1::RefitSnapshot::decode(bytes.as_slice()).map_err(|e| e.to_string())?;
-        if message.inputs != shape.inputs {
-            // A snapshot of an earlier refit (a run killed after its refit, say): not ours.
-            return Ok(None);
-        }
-        snapshot_from_wire(&message, shape)
-            .map(Some)
-            .map_err(|e| e.0)
+    /// The same, also kept in and looked up in the refit cache `cache`.
+    pub fn with_cache(self, cache: Option<PathBuf>) -> Self {
+        Self { cache, ..self }
     }
+
+    /// The snapshot of `shape`'s refit: the folder's `refit.pb` if it is that refit's,
+    /// else the cache's file for it; with where it was found.
+    fn read(&self, shape: &SnapshotShape) -> Result<Option<(RefitSnapshot, PathBuf)>, String> {
+        let own = path_in(&self.dir);
+        let own_problem = match read_snapshot(&own, shape) {
+            Ok(Some(snapshot)) => return Ok(Some((snapshot, own))),
+            Ok(None) => None,
+            Err(problem) => Some(format!("{}: {problem}", own.display())),
+        };
+        let Some(cache) = &self.cache else {
+            return own_problem.map_or(Ok(None), Err);
+        };
+        if let Some(problem) = own_problem {
+            tracing::warn!(%problem, "ignoring the refit snapshot; looking in the refit cache");
+        }
+        let cached = super::refit_cache::path_in(cache, shape.inputs);
+        Ok(read_snapshot(&cached, shape)
+            .map_err(|problem| format!("{}: {problem}", cached.display()))?
+            .map(|snapshot| (snapshot, cached)))
+    }
+}
+
+/// The snapshot in `path` if it is one of `shape`'s refit; `None` if there is no file or
+/// it is another refit's.
+fn read_snapshot(path: &Path, shape: &SnapshotShape) -> Result<Option<RefitSnapshot>, String> {
+    use std::io::Read;
+    let file = match std::fs::File::open(path) {
+        Ok(file) => file,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e.to_string()),
+    };
+    // Weights and both Adam moments, the rows' indices and the curves, with room for the
+    // framing: anything larger is not a snapshot of this refit.
+    let weights = (shape.params * shape.hidden * 2 + shape.hidden * shape.latent * 2) as u64;
+    let most = 16 * weights + 8 * shape.rows as u64 + 24 * shape.max_epochs + (1 << 20);
+    let mut bytes = Vec::new();
+    file.take(most + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| e.to_string())?;
+    if bytes.len() as u64 > most {
+        return Err(format!(
+            "it is larger than the {most} bytes this refit's snapshot can take"
+        ));
+    }
+    let message = v1::RefitSnapshot::decode(bytes.as_slice()).map_err(|e| e.to_string())?;
+    if message.inputs != shape.inputs {
+        // A snapshot of an earlier refit (a run killed after its refit, say): not ours.
+        return Ok(None);
+    }
+    snapshot_from_wire(&message, shape)
+        .map(Some)
+        .map_err(|e| e.0)
 }
 
 impl RefitKeeper for RefitFile {
@@ -130,7 +160,11 @@ impl RefitKeeper for RefitFile {
 
     fn keep(&self, snapshot: &RefitSnapshot) {
         let bytes = snapshot_to_wire(snapshot).encode_to_vec();
-        if let Err(error) = super::write_atomically(&self.dir, REFIT_FILE, &bytes)
+        let cached = self.cache.as_deref().map_or(Ok(()), |cache| {
+            super::refit_cache::write(cache, snapshot.inputs, &bytes)
+        });
+        let kept = super::write_atomically(&self.dir, REFIT_FILE, &bytes);
+        if let Err(error) = kept.and(cached)
             && !self.warned.swap(true, Ordering::Relaxed)
         {
             tracing::warn!(
@@ -145,9 +179,11 @@ impl RefitKeeper for RefitFile {
 impl RefitStore for RefitFile {
     fn load(&self, shape: &SnapshotShape) -> Option<RefitSnapshot> {
         match self.read(shape) {
-            Ok(Some(snapshot)) => {
-                let path = path_in(&self.dir);
-                if snapshot.finished {
+            Ok(Some((snapshot, path))) => {
+                let from_cache = path != path_in(&self.dir);
+                if snapshot.finished && from_cache {
+                    tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit is in the refit cache: taken from it, not trained");
+                } else if snapshot.finished {
                     tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit had finished before the run stopped: taken from its snapshot");
                 } else {
                     tracing::info!(path = %path.display(), epoch = snapshot.epochs, max_epochs = shape.max_epochs, "resuming the refit from its snapshot");
@@ -156,7 +192,7 @@ impl RefitStore for RefitFile {
             }
             Ok(None) => None,
             Err(problem) => {
-                tracing::warn!(path = %path_in(&self.dir).display(), %problem, "ignoring the refit snapshot; the refit trains from its start");
+                tracing::warn!(%problem, "ignoring the refit snapshot; the refit trains from its start");
                 None
             }
         }
@@ -250,5 +286,66 @@ mod tests {
         assert_eq!(file.load(&shape), None, "a damaged file is ignored");
         remove(dir.path()).expect("removed");
         remove(dir.path()).expect("removing twice is fine");
+    }
+
+    #[test]
+    fn a_refit_kept_with_a_cache_is_found_by_another_folder_s_run_of_it() {
+        let (first, second, cache) = (
+            tempfile::tempdir().expect("temp dir"),
+            tempfile::tempdir().expect("temp dir"),
+            tempfile::tempdir().expect("temp dir"),
+        );
+        let keeper = RefitFile::new(first.path(), Duration::from_secs(3600))
+            .with_cache(Some(cache.path().to_owned()));
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
+        let rows = planted_manifold(32, 2);
+        let config = TrainConfig {
+            max_epochs: 3,
+            ..TrainConfig::fast(8, 0.25)
+        };
+        let rng = stream(3, Stream::Manifold);
+        let shape = SnapshotShape {
+            inputs: refit_inputs(&ae, &rows, &config, &rng),
+            rows: rows.len(),
+            params: 60,
+            hidden: 8,
+            latent: 2,
+            max_epochs: 3,
+        };
+        train_resumable(
+            &ae,
+            &rows,
+            &config,
+            &mut rng.clone(),
+            &mut |_| ControlFlow::Continue(()),
+            Some(Resume {
+                inputs: shape.inputs,
+                from: None,
+                keeper: &keeper,
+            }),
+        );
+        let own = keeper.load(&shape).expect("kept in its folder");
+        remove(first.path()).expect("the folder's own snapshot removed");
+        let elsewhere = RefitFile::new(second.path(), Duration::from_secs(3600))
+            .with_cache(Some(cache.path().to_owned()));
+        let cached = elsewhere.load(&shape).expect("found in the cache");
+        assert!(cached.finished && cached.epochs == 3);
+        assert_eq!(
+            cached, own,
+            "the cache holds the folder's snapshot, bit for bit"
+        );
+        let without_cache = RefitFile::new(second.path(), Duration::from_secs(3600));
+        assert_eq!(without_cache.load(&shape), None, "only through the cache");
+        let other = SnapshotShape {
+            inputs: shape.inputs ^ 1,
+            ..shape
+        };
+        assert_eq!(elsewhere.load(&other), None, "another refit is not in it");
+        std::fs::write(
+            crate::checkpoint::refit_cache::path_in(cache.path(), shape.inputs),
+            b"damaged",
+        )
+        .expect("overwrite");
+        assert_eq!(elsewhere.load(&shape), None, "a damaged file is ignored");
     }
 }

@@ -80,6 +80,13 @@ pub fn main() -> std::process::ExitCode {
         eprintln!("error: {error}");
         return std::process::ExitCode::FAILURE;
     }
+    if let (true, Err(error)) = (
+        runs_experiments,
+        poms_master::checkpoint::refit_cache::dir(),
+    ) {
+        eprintln!("error: {error}");
+        return std::process::ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Run(args) => run::run(args),
         Command::Serve(args) => serve::serve_command(args),
