@@ -405,6 +405,25 @@ pub fn poms_spec(evals: &str, seed: &str, extra: &[&str]) -> Vec<String> {
         .collect()
 }
 
+/// [`poms_spec`] with a small autoencoder (16 hidden units, 4 latent dimensions) at the
+/// `paper` schedule, its refits capped at `max_epochs`.
+pub fn paper_schedule_poms_spec(evals: &str, seed: &str, max_epochs: &str) -> Vec<String> {
+    poms_spec(
+        evals,
+        seed,
+        &[
+            "--hidden-size",
+            "16",
+            "--latent-size",
+            "4",
+            "--ae-schedule",
+            "paper",
+            "--ae-max-epochs",
+            max_epochs,
+        ],
+    )
+}
+
 /// PoMS with a first refit long enough to be interrupted or to outlast a snapshot: the
 /// authors' schedule runs its every epoch (nothing held out), up to 3,000.
 pub fn poms_long_first_refit_spec() -> Vec<String> {

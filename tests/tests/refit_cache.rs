@@ -1,24 +1,11 @@
 //! A run made again with `POMS_REFIT_CACHE` takes every refit from the cache the first run
 //! filled, trains none, and ends with the same files; without a cache it trains them.
 
-use poms_tests::{assert_same_results, poms_spec, run_with_env, temp_dir};
+use poms_tests::{assert_same_results, paper_schedule_poms_spec, run_with_env, temp_dir};
 
 /// 1,600 evaluations: the initial 400 and three refits at the `paper` schedule.
 fn spec() -> Vec<String> {
-    poms_spec(
-        "1600",
-        "8",
-        &[
-            "--hidden-size",
-            "16",
-            "--latent-size",
-            "4",
-            "--ae-schedule",
-            "paper",
-            "--ae-max-epochs",
-            "300",
-        ],
-    )
+    paper_schedule_poms_spec("1600", "8", "300")
 }
 
 fn run(spec: &[String], out: &str, cache: &str) -> String {

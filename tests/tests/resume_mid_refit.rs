@@ -3,27 +3,16 @@
 //! with the same files as an uninterrupted run.
 
 use poms_proto::v1;
-use poms_tests::{Process, assert_same_results, master, poms_spec, temp_dir, wait_for_file};
+use poms_tests::{
+    Process, assert_same_results, master, paper_schedule_poms_spec, temp_dir, wait_for_file,
+};
 use prost::Message;
 
 /// 1,200 evaluations: the initial 400, one refit, two loops of 4 × 100. The `paper`
 /// schedule's first refit holds rows out but its slope stays negative at lr 1e-5, so it
 /// runs its 1,500 epochs: long enough to be killed in the middle.
 fn spec() -> Vec<String> {
-    poms_spec(
-        "1200",
-        "6",
-        &[
-            "--hidden-size",
-            "16",
-            "--latent-size",
-            "4",
-            "--ae-schedule",
-            "paper",
-            "--ae-max-epochs",
-            "1500",
-        ],
-    )
+    paper_schedule_poms_spec("1200", "6", "1500")
 }
 
 fn run_args<'a>(spec: &'a [String], out: &'a str) -> Vec<&'a str> {

@@ -211,6 +211,57 @@ mod tests {
     use crate::manifold::train::{Resume, TrainConfig, train_resumable};
     use crate::rng::{Stream, stream};
 
+    /// A 3-epoch refit of a 60-parameter autoencoder on a planted manifold.
+    fn tiny_refit() -> (
+        Autoencoder,
+        Vec<Vec<f32>>,
+        TrainConfig,
+        rand_chacha::ChaCha8Rng,
+    ) {
+        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
+        let config = TrainConfig {
+            max_epochs: 3,
+            ..TrainConfig::fast(8, 0.25)
+        };
+        (
+            ae,
+            planted_manifold(32, 2),
+            config,
+            stream(3, Stream::Manifold),
+        )
+    }
+
+    fn tiny_refit_shape() -> SnapshotShape {
+        let (ae, rows, config, rng) = tiny_refit();
+        SnapshotShape {
+            inputs: refit_inputs(&ae, &rows, &config, &rng),
+            rows: rows.len(),
+            params: 60,
+            hidden: 8,
+            latent: 2,
+            max_epochs: 3,
+        }
+    }
+
+    /// Trains [`tiny_refit`] to its end with `keeper` keeping its snapshots.
+    fn train_tiny_refit(keeper: &dyn RefitKeeper) -> SnapshotShape {
+        let (ae, rows, config, rng) = tiny_refit();
+        let shape = tiny_refit_shape();
+        train_resumable(
+            &ae,
+            &rows,
+            &config,
+            &mut rng.clone(),
+            &mut |_| ControlFlow::Continue(()),
+            Some(Resume {
+                inputs: shape.inputs,
+                from: None,
+                keeper,
+            }),
+        );
+        shape
+    }
+
     #[test]
     fn the_interval_is_whole_seconds_and_anything_else_is_refused_by_name() {
         assert_eq!(
@@ -240,35 +291,10 @@ mod tests {
     fn a_kept_snapshot_is_found_by_its_own_refit_only_and_a_damaged_file_is_ignored() {
         let dir = tempfile::tempdir().expect("temp dir");
         let file = RefitFile::new(dir.path(), Duration::from_secs(3600));
-        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
-        let rows = planted_manifold(32, 2);
-        let config = TrainConfig {
-            max_epochs: 3,
-            ..TrainConfig::fast(8, 0.25)
-        };
-        let rng = stream(3, Stream::Manifold);
-        let shape = SnapshotShape {
-            inputs: refit_inputs(&ae, &rows, &config, &rng),
-            rows: rows.len(),
-            params: 60,
-            hidden: 8,
-            latent: 2,
-            max_epochs: 3,
-        };
+        let shape = tiny_refit_shape();
         assert_eq!(file.load(&shape), None, "nothing kept yet");
         // The interval is an hour: only the finished refit is kept.
-        train_resumable(
-            &ae,
-            &rows,
-            &config,
-            &mut rng.clone(),
-            &mut |_| ControlFlow::Continue(()),
-            Some(Resume {
-                inputs: shape.inputs,
-                from: None,
-                keeper: &file,
-            }),
-        );
+        train_tiny_refit(&file);
         let kept = file.load(&shape).expect("found by its refit");
         assert!(kept.finished && kept.epochs == 3);
         assert!(!dir.path().join("refit.pb.tmp").exists());
@@ -297,33 +323,7 @@ mod tests {
         );
         let keeper = RefitFile::new(first.path(), Duration::from_secs(3600))
             .with_cache(Some(cache.path().to_owned()));
-        let ae = Autoencoder::new(60, 8, 2, &mut stream(1, Stream::Manifold));
-        let rows = planted_manifold(32, 2);
-        let config = TrainConfig {
-            max_epochs: 3,
-            ..TrainConfig::fast(8, 0.25)
-        };
-        let rng = stream(3, Stream::Manifold);
-        let shape = SnapshotShape {
-            inputs: refit_inputs(&ae, &rows, &config, &rng),
-            rows: rows.len(),
-            params: 60,
-            hidden: 8,
-            latent: 2,
-            max_epochs: 3,
-        };
-        train_resumable(
-            &ae,
-            &rows,
-            &config,
-            &mut rng.clone(),
-            &mut |_| ControlFlow::Continue(()),
-            Some(Resume {
-                inputs: shape.inputs,
-                from: None,
-                keeper: &keeper,
-            }),
-        );
+        let shape = train_tiny_refit(&keeper);
         let own = keeper.load(&shape).expect("kept in its folder");
         remove(first.path()).expect("the folder's own snapshot removed");
         let elsewhere = RefitFile::new(second.path(), Duration::from_secs(3600))
