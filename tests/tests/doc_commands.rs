@@ -1556,7 +1556,6 @@ fn the_docs_commands_run() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The reading rules, on a page made up for the purpose.
 #[test]
 fn an_assignment_in_front_is_told_from_a_command() {
     assert!(starts_with_assignment(
@@ -1567,6 +1566,7 @@ fn an_assignment_in_front_is_told_from_a_command() {
     assert!(!starts_with_assignment("./x=y"));
 }
 
+/// The reading rules, on a page made up for the purpose.
 #[test]
 fn shell_blocks_are_read_line_by_line() {
     let page = "\

@@ -55,8 +55,8 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
         eprintln!("note: {note}");
     }
     println!(
-        "report of {} runs written to {} ({} files, see {})",
-        summary.runs,
+        "report of {} written to {} ({} files, see {})",
+        super::sweep::runs(summary.runs),
         args.out.display(),
         summary.files.len(),
         args.out.join("report.md").display()
