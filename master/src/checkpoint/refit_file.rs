@@ -233,8 +233,17 @@ mod tests {
 
     fn tiny_refit_shape() -> SnapshotShape {
         let (ae, rows, config, rng) = tiny_refit();
+        shape_of(&ae, &rows, &config, &rng)
+    }
+
+    fn shape_of(
+        ae: &Autoencoder,
+        rows: &[Vec<f32>],
+        config: &TrainConfig,
+        rng: &rand_chacha::ChaCha8Rng,
+    ) -> SnapshotShape {
         SnapshotShape {
-            inputs: refit_inputs(&ae, &rows, &config, &rng),
+            inputs: refit_inputs(ae, rows, config, rng),
             rows: rows.len(),
             params: 60,
             hidden: 8,
@@ -246,7 +255,7 @@ mod tests {
     /// Trains [`tiny_refit`] to its end with `keeper` keeping its snapshots.
     fn train_tiny_refit(keeper: &dyn RefitKeeper) -> SnapshotShape {
         let (ae, rows, config, rng) = tiny_refit();
-        let shape = tiny_refit_shape();
+        let shape = shape_of(&ae, &rows, &config, &rng);
         train_resumable(
             &ae,
             &rows,
