@@ -342,10 +342,15 @@ mod tests {
                 (a.loop_index, a.rows, a.epochs),
                 (b.loop_index, b.rows, b.epochs)
             );
-            // Written to the microsecond.
-            assert!((a.seconds - b.seconds).abs() <= 5e-7, "{a:?} {b:?}");
+            // Written to the microsecond: what comes back is the rounded figure, exactly
+            // (a tolerance of half a microsecond fails on float rounding at the boundary).
+            assert_eq!(a.seconds, to_the_microsecond(b.seconds), "{a:?} {b:?}");
         }
-        assert!((kept.wall_seconds - timing.wall_seconds).abs() <= 5e-7);
+        assert_eq!(kept.wall_seconds, to_the_microsecond(timing.wall_seconds));
+    }
+
+    fn to_the_microsecond(seconds: f64) -> f64 {
+        format!("{seconds:.6}").parse().expect("a number")
     }
 
     #[test]
