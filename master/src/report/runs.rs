@@ -159,9 +159,10 @@ const NUMERIC_VARIANT_FIELDS: [(&str, &str, Option<f64>); 9] = [
 ];
 
 /// Whether the algorithm named `algo` learns a manifold, so that its spec's manifold table
-/// changes what it does.
+/// changes what it does (an unknown name does not).
 fn learns(algo: &str) -> bool {
-    algo.starts_with("poms") || algo == "dde"
+    algo.parse::<crate::config::Algo>()
+        .is_ok_and(crate::config::Algo::uses_manifold)
 }
 
 /// `algo` with its manifold variant, if it has one (see [`VARIANT_FIELDS`] and
