@@ -507,6 +507,22 @@ static TABLE: &[Entry] = &[
         .prepare(|dir| copy_kept_runs(dir, "kicker200k"))]),
     },
     Entry {
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/kicker500k --out docs/results/kicker500k --at 100000,200000,300000,400000,500000",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout("written to docs/results/kicker500k"),
+                FileHas(
+                    "docs/results/kicker500k/report.md",
+                    "| mape-iso | 3 | 500000 | 30.07 |",
+                ),
+                Png("docs/results/kicker500k/coverage-bipedal-kicker.png"),
+            ],
+        )
+        .prepare(|dir| copy_kept_runs(dir, "kicker500k"))]),
+    },
+    Entry {
         doc: "poms-master sweep --env bipedal-kicker --algos poms-no-jacobian --latent-spread std --seeds 1..5 --evals 20000 --iterations-per-loop 20 --threads 1 --out results/kicker-std",
         // One seed, two short loops: the flag reaches the spec and the run is the variant.
         how: How::Run(&[wait(
