@@ -110,6 +110,15 @@ pub fn main() -> std::process::ExitCode {
     }
 }
 
+/// "1 run", "8 runs": the count of runs in a summary line (sweep, its status, report).
+fn runs(count: usize) -> String {
+    if count == 1 {
+        "1 run".to_owned()
+    } else {
+        format!("{count} runs")
+    }
+}
+
 fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,poms_master=info"));
@@ -141,4 +150,14 @@ async fn shutdown_signal() {
         }
     }
     let _ = tokio::signal::ctrl_c().await;
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn one_run_is_not_counted_as_runs() {
+        assert_eq!(super::runs(1), "1 run");
+        assert_eq!(super::runs(0), "0 runs");
+        assert_eq!(super::runs(12), "12 runs");
+    }
 }

@@ -56,7 +56,7 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
     }
     println!(
         "report of {} written to {} ({} files, see {})",
-        super::sweep::runs(summary.runs),
+        super::runs(summary.runs),
         args.out.display(),
         summary.files.len(),
         args.out.join("report.md").display()

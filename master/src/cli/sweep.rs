@@ -223,15 +223,6 @@ impl SweepArgs {
     }
 }
 
-/// "1 run", "8 runs": a summary line's count of runs.
-pub(super) fn runs(count: usize) -> String {
-    if count == 1 {
-        "1 run".to_owned()
-    } else {
-        format!("{count} runs")
-    }
-}
-
 pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     let Some(out) = &args.out else {
         let master = args.master.clone().unwrap_or_default();
@@ -241,7 +232,7 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
         let tally = super::client::sweep_on_master(&connection, &specs)?;
         println!(
             "sweep done on {master}: {} ({} submitted, {} already running, {} already done)",
-            runs(specs.len()),
+            super::runs(specs.len()),
             tally.submitted,
             tally.joined,
             tally.skipped
@@ -255,7 +246,7 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
     let tally = run_sweep(&args)?;
     println!(
         "sweep done: {} in {} ({} ran, {} skipped as complete, {} resumed, {} re-run from scratch, {} left to another process)",
-        runs(tally.ran + tally.skipped + tally.rerun + tally.resumed + tally.busy),
+        super::runs(tally.ran + tally.skipped + tally.rerun + tally.resumed + tally.busy),
         out.display(),
         tally.ran,
         tally.skipped,
@@ -527,13 +518,6 @@ mod tests {
     struct Wrapper {
         #[command(flatten)]
         sweep: SweepArgs,
-    }
-
-    #[test]
-    fn one_run_is_not_counted_as_runs() {
-        assert_eq!(runs(1), "1 run");
-        assert_eq!(runs(0), "0 runs");
-        assert_eq!(runs(12), "12 runs");
     }
 
     /// A 2D-Striker sweep of small runs (100 initial policies, batches of 50) into `out`,

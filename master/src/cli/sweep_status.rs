@@ -33,7 +33,7 @@ pub fn print_status(args: &SweepArgs, out: &Path) -> anyhow::Result<()> {
     let [complete, busy, partial, missing, refused] = counts;
     println!(
         "status: {} in {}: {complete} complete, {busy} running elsewhere, {partial} to resume, carry on or re-run, {missing} not started, {refused} that stop a sweep",
-        super::sweep::runs(total),
+        super::runs(total),
         out.display()
     );
     Ok(())
