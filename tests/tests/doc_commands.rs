@@ -411,6 +411,29 @@ static TABLE: &[Entry] = &[
         )]),
     },
     Entry {
+        doc: "poms-master lineage results/X/log.mcap [--out lineage.md]",
+        // On the PoMS run of the 2D-Striker sweep just above: its one loop has a row.
+        how: How::Run(&[
+            wait(
+                &[
+                    ("results/X/", "results/striker/striker2d-poms-seed1/"),
+                    (" [--out lineage.md]", ""),
+                ],
+                &[
+                    Stdout("# Lineage of parameter-space children: poms on striker2d"),
+                    Stdout("| 1 | "),
+                ],
+            ),
+            wait(
+                &[
+                    ("results/X/", "results/striker/striker2d-poms-seed1/"),
+                    ("[--out lineage.md]", "--out lineage.md"),
+                ],
+                &[FileHas("lineage.md", "| parent parameter, this loop |")],
+            ),
+        ]),
+    },
+    Entry {
         doc: "poms-master sweep --env bipedal-kicker --algos $ALL --seeds 1..5 --evals 20000 --iterations-per-loop 20 --threads 2 --out results/kicker",
         // One seed of each of the eight, their initial population only: the loops of all
         // eight ran on 2D-Striker just above, and three more paper-schedule refits would

@@ -2,6 +2,7 @@
 
 mod client;
 mod health;
+mod lineage;
 mod progress;
 mod render;
 mod replay;
@@ -56,6 +57,9 @@ enum Command {
     /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
+    /// Tally, loop by loop, how the parents of a run's parameter-space children were made
+    /// (from its log.mcap): why a latent method's mixing ratio moves.
+    Lineage(lineage::LineageArgs),
     /// Draw one rollout (an archived elite or a parameter file) as a PNG of body paths.
     Render(render::RenderArgs),
     /// Probe a master's gRPC health (exit 0 when SERVING), for container healthchecks.
@@ -98,6 +102,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Sweep(args) => sweep::sweep(args),
         Command::Report(args) => report::report(args),
         Command::Replay(args) => replay::replay(args),
+        Command::Lineage(args) => lineage::lineage(args),
         Command::Render(args) => render::render(args),
         Command::Health(args) => health::health(args),
     };

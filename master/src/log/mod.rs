@@ -11,7 +11,9 @@
 //!   every message of every complete chunk and says why it stopped).
 //! - [`replay()`]: rebuilds `spec.toml`, `coverage.csv` and the archive export from a log
 //!   alone, and re-runs logged elites to check they land in their logged cells.
+//! - [`lineage()`]: tallies where a run's parameter-space children come from, loop by loop.
 
+pub mod lineage;
 mod reader;
 pub mod replay;
 mod writer;
@@ -43,6 +45,7 @@ impl SequencedChannel {
     }
 }
 
+pub use lineage::{Lineage, lineage};
 pub use reader::{
     LogContents, LogMessage, ReadEnd, read_log, read_log_file, read_spec_record, stream_log,
     stream_log_file,
