@@ -140,6 +140,41 @@ impl Autoencoder {
         out
     }
 
+    /// The autoencoder whose [`Autoencoder::flat_weights`] are `flat`, for `params`-long
+    /// policies, `hidden` wide with `latent` codes; `None` when `flat` is not that long.
+    pub fn from_flat_weights(
+        flat: &[f32],
+        params: usize,
+        hidden: usize,
+        latent: usize,
+    ) -> Option<Self> {
+        let shapes = [
+            (params, hidden),
+            (hidden, latent),
+            (latent, hidden),
+            (hidden, params),
+        ];
+        let expected = shapes.iter().try_fold(0usize, |sum, (i, o)| {
+            sum.checked_add(i.checked_mul(*o)?.checked_add(*o)?)
+        })?;
+        if flat.len() != expected {
+            return None;
+        }
+        let mut rest = flat;
+        let mut take = |n: usize| {
+            let (head, tail) = rest.split_at(n);
+            rest = tail;
+            head.to_vec()
+        };
+        let [a, b, c, d] = shapes.map(|(inputs, outputs)| Dense {
+            inputs,
+            outputs,
+            weight: take(inputs * outputs),
+            bias: take(outputs),
+        });
+        Some(Self::from_layers(a, b, c, d))
+    }
+
     /// Hidden width.
     pub fn hidden_size(&self) -> usize {
         self.enc_hidden.outputs
@@ -377,6 +412,20 @@ impl Manifold for Autoencoder {
 mod tests {
     use super::*;
     use crate::rng::{Stream, stream};
+
+    #[test]
+    fn flat_weights_read_back_into_the_same_autoencoder() {
+        let ae = Autoencoder::new(31, 9, 4, &mut stream(2, Stream::Manifold));
+        let flat = ae.flat_weights();
+        let back = Autoencoder::from_flat_weights(&flat, 31, 9, 4).expect("the right length");
+        assert_eq!(back.flat_weights(), flat);
+        let x: Vec<f32> = (0..31).map(|i| i as f32 / 31.0).collect();
+        assert_eq!(back.decode(&back.encode(&x)), ae.decode(&ae.encode(&x)));
+        // Any other shape, or a cut list, is refused.
+        assert!(Autoencoder::from_flat_weights(&flat, 31, 9, 5).is_none());
+        assert!(Autoencoder::from_flat_weights(&flat[1..], 31, 9, 4).is_none());
+        assert!(Autoencoder::from_flat_weights(&flat, usize::MAX, 9, 4).is_none());
+    }
 
     #[test]
     fn batched_rows_do_not_depend_on_the_split() {

@@ -13,14 +13,22 @@
 //! Children of an iteration are made from the archive as it was before that iteration's
 //! insertions, so insertions are applied at each `/iterations` message, which follows its
 //! iteration's evaluations.
+//!
+//! Whether a refit takes a lineage back onto the decoder's image is the other half: for an
+//! autoencoder run, each refit's logged weights re-score the archive it was trained on (the
+//! elites' logged parameters as they stood at the loop's start) with the operators' own
+//! scoring, against the mean error, the paper's ε_recn.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::path::Path;
 
-use poms_proto::v1;
+use poms_proto::{unpack_f32, v1};
 
 use super::{LogError, LogMessage, stream_log_file};
+use crate::config::ExperimentSpec;
+use crate::manifold::autoencoder::Autoencoder;
+use crate::operators::learned::{mean, score_rows};
 
 /// How a parent's elite was made, and whether in the child's loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,6 +116,43 @@ pub struct LoopLineage {
     pub new_cells: [u64; 2],
     /// Children, latent ones then parameter-space ones.
     pub children: [u64; 2],
+    /// The archive of the refit that opened the loop, re-scored under its model (an
+    /// autoencoder run whose log holds the weights and the policies).
+    pub at_refit: Option<RefitErrors>,
+}
+
+/// A refit's training archive under the refit's model.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RefitErrors {
+    /// The archive's mean squared reconstruction error: ε_recn of the paper's rule.
+    pub threshold: f64,
+    /// By how the elite was made: sampled at the start, a latent child, a parameter-space
+    /// child.
+    pub by_maker: [ErrorSplit; 3],
+    /// Mutated children of the loop's first iteration (made from exactly this archive).
+    pub first_children: u64,
+    /// Of which made on the branch their parent's re-scored error gives (latent below ε,
+    /// parameter space at or above): all of them under the paper's rule, and fewer under
+    /// the authors' (`at-insertion`), whose errors are not these.
+    pub as_predicted: u64,
+}
+
+/// Elites' squared reconstruction errors against a threshold.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorSplit {
+    /// Elites.
+    pub elites: u64,
+    /// Of which above the threshold (their children are made in parameter space).
+    pub above: u64,
+    /// Sum of their squared errors.
+    pub error_sum: f64,
+}
+
+impl ErrorSplit {
+    /// Mean squared error (`None` without elites).
+    pub fn mean(&self) -> Option<f64> {
+        (self.elites > 0).then(|| self.error_sum / self.elites as f64)
+    }
 }
 
 impl LoopLineage {
@@ -171,20 +216,69 @@ struct Elite {
     loop_index: u64,
 }
 
+/// The autoencoder's sizes: parameters, hidden width, code width.
+#[derive(Debug, Clone, Copy)]
+struct Shape {
+    params: usize,
+    hidden: usize,
+    latent: usize,
+}
+
 /// Replays insertions and tallies children (see the module docs).
 #[derive(Debug, Default)]
 struct Tally {
     elites: HashMap<u64, Elite>,
-    pending: Vec<(u64, Elite)>,
+    /// Inserted elites: (cell, elite, evaluation id), applied at the iteration's end.
+    pending: Vec<(u64, Elite, u64)>,
     loops: BTreeMap<u64, LoopLineage>,
     iteration_open: bool,
     unplaced_parents: u64,
+    /// Set for a run with an autoencoder: then parameters are kept for re-scoring.
+    shape: Option<Shape>,
+    /// This iteration's logged policies by evaluation id.
+    policies: HashMap<u64, Vec<f32>>,
+    /// The elites' parameters by cell (when logged).
+    params: HashMap<u64, Vec<f32>>,
+    /// The loop of the latest evaluation.
+    current_loop: u64,
+    /// The latest re-scored refit's loop and, per cell, whether its elite is at or above ε:
+    /// the branch each child of that loop's first iteration should take.
+    prediction: Option<(u64, HashMap<u64, bool>)>,
+    /// Whether the current iteration is its loop's first.
+    in_first_iteration: bool,
 }
 
 impl Tally {
+    fn spec(&mut self, record: &v1::ExperimentSpecRecord) {
+        let Ok(spec) = ExperimentSpec::from_toml(&record.spec_toml) else {
+            return;
+        };
+        if spec.algo.uses_manifold() {
+            let settings = spec.manifold_settings();
+            self.shape = Some(Shape {
+                params: record.param_count as usize,
+                hidden: settings.hidden_size,
+                latent: settings.latent_size,
+            });
+        }
+    }
+
+    fn policy(&mut self, record: v1::PolicyRecord) {
+        let Some(shape) = self.shape else { return };
+        if record.inserted
+            && let Ok(params) = unpack_f32(&record.params, shape.params)
+        {
+            self.policies.insert(record.evaluation_id, params);
+        }
+    }
+
     fn evaluation(&mut self, record: &v1::EvaluationRecord) {
         let origin = record.origin();
         let loop_index = record.r#loop;
+        if loop_index > self.current_loop {
+            self.current_loop = loop_index;
+            self.in_first_iteration = true;
+        }
         if let Some(parent) = record.parent_cell {
             let in_parameter_space = origin == v1::Origin::ParameterSpace;
             let tally = self.loops.entry(loop_index).or_insert_with(|| LoopLineage {
@@ -197,6 +291,14 @@ impl Tally {
             }
             if let Some(split) = tally.by_iteration.last_mut() {
                 split.add(in_parameter_space);
+            }
+            if let (true, Some((predicted_loop, above))) =
+                (self.in_first_iteration, &self.prediction)
+                && *predicted_loop == loop_index
+                && let Some(refit) = tally.at_refit.as_mut()
+            {
+                refit.first_children += 1;
+                refit.as_predicted += u64::from(above.get(&parent) == Some(&in_parameter_space));
             }
             let side = usize::from(in_parameter_space);
             tally.children[side] += 1;
@@ -214,13 +316,85 @@ impl Tally {
             v1::InsertionOutcome::NewCell | v1::InsertionOutcome::Replaced
         );
         if let (true, Some(cell)) = (inserted, record.cell) {
-            self.pending.push((cell, Elite { origin, loop_index }));
+            let elite = Elite { origin, loop_index };
+            self.pending.push((cell, elite, record.evaluation_id));
         }
     }
 
     fn iteration_end(&mut self) {
-        self.elites.extend(self.pending.drain(..));
+        for (cell, elite, id) in self.pending.drain(..) {
+            self.elites.insert(cell, elite);
+            match self.policies.remove(&id) {
+                Some(params) => self.params.insert(cell, params),
+                None => self.params.remove(&cell),
+            };
+        }
+        self.policies.clear();
         self.iteration_open = false;
+        self.in_first_iteration = false;
+    }
+
+    /// Re-scores, under the weights of the refit that opens loop `record.loop`, the archive
+    /// it trained on: the archive as it stands, since the log writes a refit after the last
+    /// iteration of the loop before and before any evaluation of its own loop (a log in any
+    /// other order is not re-scored).
+    fn refit(&mut self, record: &v1::ManifoldRefit) {
+        let loop_index = record.r#loop;
+        let Some(shape) = self.shape else { return };
+        if loop_index <= self.current_loop || !self.pending.is_empty() || self.elites.is_empty() {
+            return;
+        }
+        let weight_count = record.weights.len() / 4;
+        let Some(ae) = unpack_f32(&record.weights, weight_count)
+            .ok()
+            .and_then(|w| {
+                Autoencoder::from_flat_weights(&w, shape.params, shape.hidden, shape.latent)
+            })
+        else {
+            return;
+        };
+        // Cell order, the operators' order, so that ε is summed as they sum it.
+        let mut cells: Vec<u64> = self.elites.keys().copied().collect();
+        cells.sort_unstable();
+        let Some(rows) = cells
+            .iter()
+            .map(|cell| self.params.get(cell).map(Vec::as_slice))
+            .collect::<Option<Vec<&[f32]>>>()
+        else {
+            return;
+        };
+        let errors: Vec<f64> = score_rows(&ae, &rows)
+            .into_iter()
+            .map(|code| code.squared_error)
+            .collect();
+        let threshold = mean(errors.iter().copied());
+        let mut by_maker = [ErrorSplit::default(); 3];
+        let mut above = HashMap::with_capacity(cells.len());
+        for (cell, error) in cells.iter().zip(&errors) {
+            let maker = match self.elites[cell].origin {
+                v1::Origin::LatentSpace => 1,
+                v1::Origin::ParameterSpace => 2,
+                v1::Origin::Fresh | v1::Origin::Unspecified => 0,
+            };
+            let split = &mut by_maker[maker];
+            split.elites += 1;
+            split.above += u64::from(*error >= threshold);
+            split.error_sum += error;
+            above.insert(*cell, *error >= threshold);
+        }
+        self.prediction = Some((loop_index, above));
+        self.loops
+            .entry(loop_index)
+            .or_insert_with(|| LoopLineage {
+                loop_index,
+                ..LoopLineage::default()
+            })
+            .at_refit = Some(RefitErrors {
+            threshold,
+            by_maker,
+            first_children: 0,
+            as_predicted: 0,
+        });
     }
 }
 
@@ -231,11 +405,15 @@ pub fn lineage(path: &Path) -> Result<Lineage, LogError> {
     let end = stream_log_file::<LogError>(path, |message| {
         match message {
             LogMessage::Spec(record) => {
-                spec.get_or_insert(record);
+                if spec.is_none() {
+                    tally.spec(&record);
+                    spec = Some(record);
+                }
             }
             LogMessage::Evaluation(record) => tally.evaluation(&record),
+            LogMessage::Policy(record) => tally.policy(record),
             LogMessage::Iteration(_) => tally.iteration_end(),
-            LogMessage::Policy(_) | LogMessage::Refit(_) => {}
+            LogMessage::Refit(record) => tally.refit(&record),
         }
         Ok(())
     })?;
@@ -340,11 +518,65 @@ impl fmt::Display for Lineage {
                 grouped(self.unplaced_parents)
             )?;
         }
+        self.write_refits(f)?;
         self.write_damage(f)
     }
 }
 
 impl Lineage {
+    fn write_refits(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let refits: Vec<(u64, &RefitErrors)> = self
+            .loops
+            .iter()
+            .filter_map(|l| Some((l.loop_index, l.at_refit.as_ref()?)))
+            .collect();
+        if refits.is_empty() {
+            return Ok(());
+        }
+        writeln!(
+            f,
+            "\nAt each refit, the archive it trained on under its model: ε, the archive's mean \
+             squared reconstruction error (the paper's ε_recn); then, by how each elite was \
+             made, how many elites, their mean squared error and the share of them at or above \
+             ε (whose children go to parameter space under the paper's rule); last, how \
+             many of the loop's first iteration's children took the branch these errors \
+             give (all, under the paper's rule).\n"
+        )?;
+        writeln!(
+            f,
+            "| loop | policies | ε | initial | latent children | parameter-space children | \
+             first iteration as predicted |"
+        )?;
+        writeln!(f, "|---:|---:|---:|---:|---:|---:|---:|")?;
+        for (loop_index, refit) in refits {
+            let policies: u64 = refit.by_maker.iter().map(|s| s.elites).sum();
+            write!(
+                f,
+                "| {loop_index} | {} | {:.2} |",
+                grouped(policies),
+                refit.threshold
+            )?;
+            for split in &refit.by_maker {
+                match split.mean() {
+                    None => write!(f, " – |")?,
+                    Some(mean) => write!(
+                        f,
+                        " {} · {mean:.2} · {} |",
+                        grouped(split.elites),
+                        share(Some(split.above as f64 / split.elites as f64))
+                    )?,
+                }
+            }
+            writeln!(
+                f,
+                " {} of {} |",
+                grouped(refit.as_predicted),
+                grouped(refit.first_children)
+            )?;
+        }
+        Ok(())
+    }
+
     fn write_damage(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match &self.damage {
             Some(damage) => writeln!(
@@ -436,7 +668,7 @@ mod tests {
     }
 
     #[test]
-    fn a_real_runs_tally_agrees_with_its_logged_mixing_ratio() {
+    fn a_real_runs_tally_agrees_with_what_the_run_did() {
         use crate::config::{Algo, ExperimentSpec};
         use crate::driver::Experiment;
         use crate::evaluator::LocalPool;
@@ -480,6 +712,20 @@ mod tests {
         let children: u64 = lineage.loops.iter().map(|l| l.total().children).sum();
         assert_eq!((children, lineage.loops.len()), (400, 4));
         assert!(lineage.to_string().contains("| 4 | 100 |"));
+        // Every loop's refit re-scored: its archive is what the loop started from, and the
+        // first iteration's children took the branches the paper's rule gives them.
+        for l in &lineage.loops {
+            let refit = l.at_refit.as_ref().expect("re-scored");
+            assert_eq!(refit.first_children, 50, "loop {}", l.loop_index);
+            assert_eq!(
+                refit.as_predicted, refit.first_children,
+                "loop {}",
+                l.loop_index
+            );
+            let elites: u64 = refit.by_maker.iter().map(|s| s.elites).sum();
+            assert!(elites > 0);
+        }
+        assert!(lineage.to_string().contains("| 50 of 50 |"));
     }
 
     #[test]

@@ -328,21 +328,8 @@ impl LearnedManifold {
     /// The codes of `rows` under the current manifold (empty without one), in batches: every
     /// row's result is independent of its batch, so batching never changes a bit.
     fn score(&self, rows: &[&[f32]]) -> Vec<ParentCode> {
-        let Some(manifold) = self.get() else {
-            return Vec::new();
-        };
-        let mut out = Vec::with_capacity(rows.len());
-        for chunk in rows.chunks(1024) {
-            let zs = manifold.encode_batch(chunk);
-            let backs = manifold.decode_batch(&zs);
-            for ((row, back), z) in chunk.iter().zip(&backs).zip(zs) {
-                out.push(ParentCode {
-                    z,
-                    squared_error: squared_distance(row, back),
-                });
-            }
-        }
-        out
+        self.get()
+            .map_or_else(Vec::new, |manifold| score_rows(manifold, rows))
     }
 
     /// Each parent (cell, archive revision, parameters) as the current manifold sees it;
@@ -574,7 +561,26 @@ fn spread(codes: &[ParentCode], rule: LatentSpread) -> Vec<f64> {
         .collect()
 }
 
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
+/// Each row as `manifold` sees it: its code and its squared reconstruction error, the
+/// figures region-based mixing compares (`poms-master lineage` re-scores with it too).
+pub fn score_rows(manifold: &dyn Manifold, rows: &[&[f32]]) -> Vec<ParentCode> {
+    let mut out = Vec::with_capacity(rows.len());
+    for chunk in rows.chunks(1024) {
+        let zs = manifold.encode_batch(chunk);
+        let backs = manifold.decode_batch(&zs);
+        for ((row, back), z) in chunk.iter().zip(&backs).zip(zs) {
+            out.push(ParentCode {
+                z,
+                squared_error: squared_distance(row, back),
+            });
+        }
+    }
+    out
+}
+
+/// The mean of `values` (infinite when there are none: no parent is below it), as the
+/// mixing threshold ε_recn is set.
+pub fn mean(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
     if n == 0 {
         f64::INFINITY
