@@ -26,7 +26,7 @@ use std::path::Path;
 use poms_proto::{unpack_f32, v1};
 
 use super::{LogError, LogMessage, stream_log_file};
-use crate::config::ExperimentSpec;
+use crate::config::{Algo, ExperimentSpec, Mixing, MixingErrors};
 use crate::manifold::autoencoder::Autoencoder;
 use crate::operators::learned::{mean, score_rows};
 
@@ -129,7 +129,9 @@ pub struct RefitErrors {
     /// By how the elite was made: sampled at the start, a latent child, a parameter-space
     /// child.
     pub by_maker: [ErrorSplit; 3],
-    /// Mutated children of the loop's first iteration (made from exactly this archive).
+    /// Mutated children of the loop's first iteration (made from exactly this archive);
+    /// 0 when the run does not pick branches by these errors (DDE, latent-only mixing,
+    /// the authors' `at-insertion` errors).
     pub first_children: u64,
     /// Of which made on the branch their parent's re-scored error gives (latent below ε,
     /// parameter space at or above): all of them under the paper's rule, and fewer under
@@ -205,6 +207,9 @@ pub struct Lineage {
     /// Children whose parent cell held no elite by the log's insertions (a log that does
     /// not start at evaluation 0, say); counted nowhere else.
     pub unplaced_parents: u64,
+    /// Refits in the log that were not re-scored (PCA; a log without the weights or the
+    /// elites' parameters).
+    pub refits_not_rescored: u64,
     /// Why reading stopped early, if it did (everything before was tallied).
     pub damage: Option<String>,
 }
@@ -216,12 +221,14 @@ struct Elite {
     loop_index: u64,
 }
 
-/// The autoencoder's sizes: parameters, hidden width, code width.
+/// The autoencoder's sizes: parameters, hidden width, code width; and whether the run
+/// picks branches by these errors (the paper's rule: region mixing, errors re-scored).
 #[derive(Debug, Clone, Copy)]
 struct Shape {
     params: usize,
     hidden: usize,
     latent: usize,
+    branches_by_rescored_errors: bool,
 }
 
 /// Replays insertions and tallies children (see the module docs).
@@ -246,6 +253,7 @@ struct Tally {
     prediction: Option<(u64, HashMap<u64, bool>)>,
     /// Whether the current iteration is its loop's first.
     in_first_iteration: bool,
+    refits_not_rescored: u64,
 }
 
 impl Tally {
@@ -259,6 +267,9 @@ impl Tally {
                 params: record.param_count as usize,
                 hidden: settings.hidden_size,
                 latent: settings.latent_size,
+                branches_by_rescored_errors: spec.algo != Algo::Dde
+                    && settings.mixing == Mixing::Region
+                    && settings.mixing_errors == MixingErrors::Rescored,
             });
         }
     }
@@ -292,8 +303,8 @@ impl Tally {
             if let Some(split) = tally.by_iteration.last_mut() {
                 split.add(in_parameter_space);
             }
-            if let (true, Some((predicted_loop, above))) =
-                (self.in_first_iteration, &self.prediction)
+            if self.in_first_iteration
+                && let Some((predicted_loop, above)) = &self.prediction
                 && *predicted_loop == loop_index
                 && let Some(refit) = tally.at_refit.as_mut()
             {
@@ -339,10 +350,19 @@ impl Tally {
     /// iteration of the loop before and before any evaluation of its own loop (a log in any
     /// other order is not re-scored).
     fn refit(&mut self, record: &v1::ManifoldRefit) {
+        if !self.rescore(record) {
+            self.refits_not_rescored += 1;
+        }
+    }
+
+    /// [`Tally::refit`]; false when the refit cannot be re-scored.
+    fn rescore(&mut self, record: &v1::ManifoldRefit) -> bool {
         let loop_index = record.r#loop;
-        let Some(shape) = self.shape else { return };
+        let Some(shape) = self.shape else {
+            return false;
+        };
         if loop_index <= self.current_loop || !self.pending.is_empty() || self.elites.is_empty() {
-            return;
+            return false;
         }
         let weight_count = record.weights.len() / 4;
         let Some(ae) = unpack_f32(&record.weights, weight_count)
@@ -351,7 +371,7 @@ impl Tally {
                 Autoencoder::from_flat_weights(&w, shape.params, shape.hidden, shape.latent)
             })
         else {
-            return;
+            return false;
         };
         // Cell order, the operators' order, so that ε is summed as they sum it.
         let mut cells: Vec<u64> = self.elites.keys().copied().collect();
@@ -361,7 +381,7 @@ impl Tally {
             .map(|cell| self.params.get(cell).map(Vec::as_slice))
             .collect::<Option<Vec<&[f32]>>>()
         else {
-            return;
+            return false;
         };
         let errors: Vec<f64> = score_rows(&ae, &rows)
             .into_iter()
@@ -382,7 +402,9 @@ impl Tally {
             split.error_sum += error;
             above.insert(*cell, *error >= threshold);
         }
-        self.prediction = Some((loop_index, above));
+        self.prediction = shape
+            .branches_by_rescored_errors
+            .then_some((loop_index, above));
         self.loops
             .entry(loop_index)
             .or_insert_with(|| LoopLineage {
@@ -395,10 +417,12 @@ impl Tally {
             first_children: 0,
             as_predicted: 0,
         });
+        true
     }
 }
 
-/// Tallies the log at `path` (streamed: constant memory but for one entry per filled cell).
+/// Tallies the log at `path`, streamed: it holds one entry per filled cell (with the elite's
+/// parameters, for an autoencoder run) and one iteration's policies.
 pub fn lineage(path: &Path) -> Result<Lineage, LogError> {
     let mut tally = Tally::default();
     let mut spec = None;
@@ -428,6 +452,7 @@ pub fn lineage(path: &Path) -> Result<Lineage, LogError> {
         env: spec.env,
         loops: tally.loops.into_values().collect(),
         unplaced_parents: tally.unplaced_parents,
+        refits_not_rescored: tally.refits_not_rescored,
         damage: end.damage,
     })
 }
@@ -530,6 +555,14 @@ impl Lineage {
             .iter()
             .filter_map(|l| Some((l.loop_index, l.at_refit.as_ref()?)))
             .collect();
+        if self.refits_not_rescored > 0 {
+            writeln!(
+                f,
+                "\n{} refits were not re-scored (PCA, or a log without the refit's weights or \
+                 the elites' parameters).",
+                grouped(self.refits_not_rescored)
+            )?;
+        }
         if refits.is_empty() {
             return Ok(());
         }
@@ -540,7 +573,8 @@ impl Lineage {
              made, how many elites, their mean squared error and the share of them at or above \
              ε (whose children go to parameter space under the paper's rule); last, how \
              many of the loop's first iteration's children took the branch these errors \
-             give (all, under the paper's rule).\n"
+             give (all of them, as the run picks branches by these errors; – for a run that \
+             does not: DDE, latent-only mixing, `at-insertion` errors).\n"
         )?;
         writeln!(
             f,
@@ -567,12 +601,16 @@ impl Lineage {
                     )?,
                 }
             }
-            writeln!(
-                f,
-                " {} of {} |",
-                grouped(refit.as_predicted),
-                grouped(refit.first_children)
-            )?;
+            if refit.first_children == 0 {
+                writeln!(f, " – |")?;
+            } else {
+                writeln!(
+                    f,
+                    " {} of {} |",
+                    grouped(refit.as_predicted),
+                    grouped(refit.first_children)
+                )?;
+            }
         }
         Ok(())
     }
@@ -687,6 +725,7 @@ mod tests {
             ("poms", "striker2d")
         );
         assert_eq!(lineage.unplaced_parents, 0);
+        assert_eq!(lineage.refits_not_rescored, 0);
         assert!(lineage.damage.is_none());
 
         // Every iteration's share is the one the driver logged, in order.
