@@ -1,4 +1,5 @@
-//! `poms-master lineage`: where a run's parameter-space children come from, loop by loop.
+//! `poms-master lineage`: where a run's parameter-space children come from, loop by loop,
+//! and how each refit scores the archive it trained on.
 
 use std::path::PathBuf;
 
@@ -10,7 +11,7 @@ use clap::Args;
 pub struct LineageArgs {
     /// The run's log (`log.mcap` in its results folder).
     log: PathBuf,
-    /// Also write the table (markdown) to this file.
+    /// Also write the tables (markdown) to this file.
     #[arg(long)]
     out: Option<PathBuf>,
 }

@@ -57,8 +57,9 @@ enum Command {
     /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
-    /// Tally, loop by loop, how the parents of a run's parameter-space children were made
-    /// (from its log.mcap): why a latent method's mixing ratio moves.
+    /// Tally, loop by loop, how the parents of a run's parameter-space children were made,
+    /// and re-score each refit's archive under its weights (from its log.mcap): why a
+    /// latent method's mixing ratio moves.
     Lineage(lineage::LineageArgs),
     /// Draw one rollout (an archived elite or a parameter file) as a PNG of body paths.
     Render(render::RenderArgs),

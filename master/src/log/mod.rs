@@ -11,7 +11,8 @@
 //!   every message of every complete chunk and says why it stopped).
 //! - [`replay()`]: rebuilds `spec.toml`, `coverage.csv` and the archive export from a log
 //!   alone, and re-runs logged elites to check they land in their logged cells.
-//! - [`lineage()`]: tallies where a run's parameter-space children come from, loop by loop.
+//! - [`lineage()`]: tallies where a run's parameter-space children come from, loop by loop,
+//!   and re-scores each refit's archive under the refit's logged weights.
 
 pub mod lineage;
 mod reader;
