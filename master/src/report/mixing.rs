@@ -78,7 +78,9 @@ pub fn write_table(markdown: &mut String, algos: &[(String, Vec<Run>)]) {
     markdown.push_str(
         "Mixing ratio by loop: the mean, over a loop's iterations, of the share of its mutated \
          children made in parameter space (1: all of them, 0: all decoded from the latent \
-         space); median over the runs and, in brackets, the range.\n\n",
+         space); median over the runs and, in brackets, the range. Which parents those \
+         children come from, and how each refit scores the archive: `poms-master lineage \
+         RUN/log.mcap`.\n\n",
     );
     markdown.push_str("| loop |");
     for column in &columns {
