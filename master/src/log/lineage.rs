@@ -461,6 +461,11 @@ fn share(value: Option<f64>) -> String {
     value.map_or_else(|| "–".to_owned(), |v| format!("{v:.3}"))
 }
 
+/// A table cell: `–` when it counts nothing, else `text`.
+fn cell(count: u64, text: impl FnOnce() -> String) -> String {
+    if count == 0 { "–".to_owned() } else { text() }
+}
+
 /// `1234567` as `1,234,567`.
 fn grouped(n: u64) -> String {
     let digits = n.to_string();
@@ -519,16 +524,10 @@ impl fmt::Display for Lineage {
                 quarters.join(" → ")
             )?;
             for split in &lineage.by_parent {
-                if split.children == 0 {
-                    write!(f, " – |")?;
-                } else {
-                    write!(
-                        f,
-                        " {} · {} |",
-                        grouped(split.children),
-                        share(split.share())
-                    )?;
-                }
+                let text = cell(split.children, || {
+                    format!("{} · {}", grouped(split.children), share(split.share()))
+                });
+                write!(f, " {text} |")?;
             }
             let [latent, parameter] = lineage.new_cell_rates();
             let rate = |r: Option<f64>| r.map_or_else(|| "–".to_owned(), |r| format!("{r:.4}"));
@@ -591,26 +590,24 @@ impl Lineage {
                 refit.threshold
             )?;
             for split in &refit.by_maker {
-                match split.mean() {
-                    None => write!(f, " – |")?,
-                    Some(mean) => write!(
-                        f,
-                        " {} · {mean:.2} · {} |",
+                let text = cell(split.elites, || {
+                    format!(
+                        "{} · {:.2} · {}",
                         grouped(split.elites),
+                        split.mean().unwrap_or(f64::NAN),
                         share(Some(split.above as f64 / split.elites as f64))
-                    )?,
-                }
+                    )
+                });
+                write!(f, " {text} |")?;
             }
-            if refit.first_children == 0 {
-                writeln!(f, " – |")?;
-            } else {
-                writeln!(
-                    f,
-                    " {} of {} |",
+            let checked = cell(refit.first_children, || {
+                format!(
+                    "{} of {}",
                     grouped(refit.as_predicted),
                     grouped(refit.first_children)
-                )?;
-            }
+                )
+            });
+            writeln!(f, " {checked} |")?;
         }
         Ok(())
     }
