@@ -97,6 +97,14 @@ impl Split {
         self.in_parameter_space += u64::from(in_parameter_space);
     }
 
+    /// The children of all of `splits`.
+    fn sum(splits: &[Split]) -> Split {
+        splits.iter().fold(Split::default(), |sum, s| Split {
+            children: sum.children + s.children,
+            in_parameter_space: sum.in_parameter_space + s.in_parameter_space,
+        })
+    }
+
     /// The share made in parameter space (`None` without children).
     pub fn share(&self) -> Option<f64> {
         (self.children > 0).then(|| self.in_parameter_space as f64 / self.children as f64)
@@ -160,12 +168,7 @@ impl ErrorSplit {
 impl LoopLineage {
     /// All the loop's mutated children.
     pub fn total(&self) -> Split {
-        self.by_iteration
-            .iter()
-            .fold(Split::default(), |sum, s| Split {
-                children: sum.children + s.children,
-                in_parameter_space: sum.in_parameter_space + s.in_parameter_space,
-            })
+        Split::sum(&self.by_iteration)
     }
 
     /// The parameter-space share over each quarter of the loop's iterations (fewer than
@@ -176,13 +179,7 @@ impl LoopLineage {
         (0..parts)
             .map(|part| {
                 let range = part * n / parts..(part + 1) * n / parts;
-                let sum = self.by_iteration[range]
-                    .iter()
-                    .fold(Split::default(), |sum, s| Split {
-                        children: sum.children + s.children,
-                        in_parameter_space: sum.in_parameter_space + s.in_parameter_space,
-                    });
-                sum.share()
+                Split::sum(&self.by_iteration[range]).share()
             })
             .collect()
     }
@@ -292,10 +289,7 @@ impl Tally {
         }
         if let Some(parent) = record.parent_cell {
             let in_parameter_space = origin == v1::Origin::ParameterSpace;
-            let tally = self.loops.entry(loop_index).or_insert_with(|| LoopLineage {
-                loop_index,
-                ..LoopLineage::default()
-            });
+            let tally = loop_entry(&mut self.loops, loop_index);
             if !self.iteration_open {
                 tally.by_iteration.push(Split::default());
                 self.iteration_open = true;
@@ -391,12 +385,9 @@ impl Tally {
         let mut by_maker = [ErrorSplit::default(); 3];
         let mut above = HashMap::with_capacity(cells.len());
         for (cell, error) in cells.iter().zip(&errors) {
-            let maker = match self.elites[cell].origin {
-                v1::Origin::LatentSpace => 1,
-                v1::Origin::ParameterSpace => 2,
-                v1::Origin::Fresh | v1::Origin::Unspecified => 0,
-            };
-            let split = &mut by_maker[maker];
+            // Every elite is of an earlier loop than the one the refit opens: the first
+            // three kinds, which index `by_maker`.
+            let split = &mut by_maker[ParentKind::of(self.elites[cell], loop_index).index()];
             split.elites += 1;
             split.above += u64::from(*error >= threshold);
             split.error_sum += error;
@@ -405,13 +396,7 @@ impl Tally {
         self.prediction = shape
             .branches_by_rescored_errors
             .then_some((loop_index, above));
-        self.loops
-            .entry(loop_index)
-            .or_insert_with(|| LoopLineage {
-                loop_index,
-                ..LoopLineage::default()
-            })
-            .at_refit = Some(RefitErrors {
+        loop_entry(&mut self.loops, loop_index).at_refit = Some(RefitErrors {
             threshold,
             by_maker,
             first_children: 0,
@@ -419,6 +404,14 @@ impl Tally {
         });
         true
     }
+}
+
+/// `loop_index`'s tallies, made empty the first time.
+fn loop_entry(loops: &mut BTreeMap<u64, LoopLineage>, loop_index: u64) -> &mut LoopLineage {
+    loops.entry(loop_index).or_insert_with(|| LoopLineage {
+        loop_index,
+        ..LoopLineage::default()
+    })
 }
 
 /// Tallies the log at `path`, streamed: it holds one entry per filled cell (with the elite's
