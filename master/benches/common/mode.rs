@@ -7,6 +7,11 @@
 //! run: the same code paths with budgets small enough for the test suite, so a bench
 //! whose command is in the docs cannot rot unnoticed. `POMS_BENCH_SMOKE=1` asks for a
 //! smoke run under `cargo bench` as well. A smoke run's figures are not benchmarks.
+//!
+//! Under `cargo test` the arguments after `--` are libtest's (`cargo test -- refit_file`
+//! to run a few unit tests), not the bench's: each bench is then one test, named after
+//! itself, that runs when libtest would run a test of that name and is skipped otherwise,
+//! so a name filter neither fails a bench nor is read as its argument.
 
 #![allow(dead_code)] // each bench uses the part it needs
 
@@ -20,6 +25,15 @@ pub enum Mode {
 impl Mode {
     /// The mode of this process (see the module docs).
     pub fn detect() -> Mode {
+        let name = env!("CARGO_CRATE_NAME");
+        if under_cargo_test() && args().iter().any(|a| a == "--list") {
+            println!("{name}: test");
+            std::process::exit(0);
+        }
+        if under_cargo_test() && !libtest_selects(name, &args()) {
+            println!("smoke run `{name}` not selected by the test filter");
+            std::process::exit(0);
+        }
         let smoke_asked = std::env::var("POMS_BENCH_SMOKE").is_ok_and(|v| v != "0");
         if std::env::args().any(|a| a == "--bench") && !smoke_asked {
             Mode::Bench
@@ -40,12 +54,55 @@ impl Mode {
     }
 }
 
-/// The positional arguments (flags such as cargo's `--bench` left out).
+/// The positional arguments (flags such as cargo's `--bench` left out); none under
+/// `cargo test`, whose arguments are libtest's.
 pub fn positional_args() -> Vec<String> {
-    std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('-'))
-        .collect()
+    if under_cargo_test() {
+        return Vec::new();
+    }
+    args().into_iter().filter(|a| !a.starts_with('-')).collect()
+}
+
+fn args() -> Vec<String> {
+    std::env::args().skip(1).collect()
+}
+
+/// Started by `cargo test`: cargo sets `CARGO_MANIFEST_DIR` for what it runs, and
+/// `cargo bench` passes `--bench`. By hand, neither.
+fn under_cargo_test() -> bool {
+    std::env::var_os("CARGO_MANIFEST_DIR").is_some() && !std::env::args().any(|a| a == "--bench")
+}
+
+/// Whether libtest, given `args`, would run a test called `name`: no name filter or one
+/// that `name` contains (`--exact`: equals), no `--skip` that it contains, and not only
+/// the ignored tests. Flags that take a value have it skipped.
+pub fn libtest_selects(name: &str, args: &[String]) -> bool {
+    const VALUED: [&str; 5] = ["--test-threads", "--color", "--format", "--logfile", "-Z"];
+    let (mut filters, mut skips) = (Vec::new(), Vec::new());
+    let (mut exact, mut only_ignored) = (false, false);
+    let mut rest = args.iter();
+    while let Some(arg) = rest.next() {
+        match arg.as_str() {
+            "--exact" => exact = true,
+            "--ignored" => only_ignored = true,
+            "--skip" => skips.extend(rest.next()),
+            flag if VALUED.contains(&flag) => {
+                rest.next();
+            }
+            flag if flag.starts_with('-') => {}
+            filter => filters.push(filter),
+        }
+    }
+    let matches = |pattern: &str| {
+        if exact {
+            name == pattern
+        } else {
+            name.contains(pattern)
+        }
+    };
+    !only_ignored
+        && (filters.is_empty() || filters.iter().any(|f| matches(f)))
+        && !skips.iter().any(|s| matches(s))
 }
 
 /// The sections to run: the ones named on the command line, or all of `known` when none

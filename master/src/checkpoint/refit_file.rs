@@ -101,10 +101,10 @@ impl RefitFile {
 
     /// The snapshot of `shape`'s refit: the folder's `refit.pb` if it is that refit's,
     /// else the cache's file for it; with where it was found.
-    fn read(&self, shape: &SnapshotShape) -> Result<Option<(RefitSnapshot, PathBuf)>, String> {
+    fn read(&self, shape: &SnapshotShape) -> Result<Option<(RefitSnapshot, Found)>, String> {
         let own = path_in(&self.dir);
         let own_problem = match read_snapshot(&own, shape) {
-            Ok(Some(snapshot)) => return Ok(Some((snapshot, own))),
+            Ok(Some(snapshot)) => return Ok(Some((snapshot, Found::InFolder(own)))),
             Ok(None) => None,
             Err(problem) => Some(format!("{}: {problem}", own.display())),
         };
@@ -117,8 +117,17 @@ impl RefitFile {
         let cached = super::refit_cache::path_in(cache, shape.inputs);
         Ok(read_snapshot(&cached, shape)
             .map_err(|problem| format!("{}: {problem}", cached.display()))?
-            .map(|snapshot| (snapshot, cached)))
+            .map(|snapshot| (snapshot, Found::InCache(cached))))
     }
+}
+
+/// Where a refit's snapshot was found.
+enum Found {
+    /// The run folder's own `refit.pb`.
+    InFolder(PathBuf),
+    /// The refit cache's file for it (another folder's run of the same refit, or this
+    /// folder's when its own file was unreadable).
+    InCache(PathBuf),
 }
 
 /// The snapshot in `path` if it is one of `shape`'s refit; `None` if there is no file or
@@ -179,14 +188,17 @@ impl RefitKeeper for RefitFile {
 impl RefitStore for RefitFile {
     fn load(&self, shape: &SnapshotShape) -> Option<RefitSnapshot> {
         match self.read(shape) {
-            Ok(Some((snapshot, path))) => {
-                let from_cache = path != path_in(&self.dir);
-                if snapshot.finished && from_cache {
-                    tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit is in the refit cache: taken from it, not trained");
-                } else if snapshot.finished {
-                    tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit had finished before the run stopped: taken from its snapshot");
-                } else {
-                    tracing::info!(path = %path.display(), epoch = snapshot.epochs, max_epochs = shape.max_epochs, "resuming the refit from its snapshot");
+            Ok(Some((snapshot, found))) => {
+                match (&found, snapshot.finished) {
+                    (Found::InCache(path), true) => {
+                        tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit is in the refit cache: taken from it, not trained");
+                    }
+                    (Found::InFolder(path), true) => {
+                        tracing::info!(path = %path.display(), epochs = snapshot.epochs, "the refit had finished before the run stopped: taken from its snapshot");
+                    }
+                    (Found::InFolder(path) | Found::InCache(path), false) => {
+                        tracing::info!(path = %path.display(), epoch = snapshot.epochs, max_epochs = shape.max_epochs, "resuming the refit from its snapshot");
+                    }
                 }
                 Some(snapshot)
             }

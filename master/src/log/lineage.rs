@@ -583,14 +583,17 @@ impl Lineage {
                 refit.threshold
             )?;
             for split in &refit.by_maker {
-                let text = cell(split.elites, || {
-                    format!(
-                        "{} · {:.2} · {}",
-                        grouped(split.elites),
-                        split.mean().unwrap_or(f64::NAN),
-                        share(Some(split.above as f64 / split.elites as f64))
-                    )
-                });
+                // `mean` is `None` exactly when the split has no elites: the empty cell.
+                let text = split.mean().map_or_else(
+                    || "–".to_owned(),
+                    |mean| {
+                        format!(
+                            "{} · {mean:.2} · {}",
+                            grouped(split.elites),
+                            share(Some(split.above as f64 / split.elites as f64))
+                        )
+                    },
+                );
                 write!(f, " {text} |")?;
             }
             let checked = cell(refit.first_children, || {
