@@ -25,14 +25,19 @@ pub enum Mode {
 impl Mode {
     /// The mode of this process (see the module docs).
     pub fn detect() -> Mode {
-        let name = env!("CARGO_CRATE_NAME");
-        if under_cargo_test() && args().iter().any(|a| a == "--list") {
-            println!("{name}: test");
-            std::process::exit(0);
-        }
-        if under_cargo_test() && !libtest_selects(name, &args()) {
-            println!("smoke run `{name}` not selected by the test filter");
-            std::process::exit(0);
+        if under_cargo_test() {
+            let (name, args) = (env!("CARGO_CRATE_NAME"), args());
+            let selected = libtest_selects(name, &args);
+            if args.iter().any(|a| a == "--list") {
+                if selected {
+                    println!("{name}: test");
+                }
+                std::process::exit(0);
+            }
+            if !selected {
+                println!("smoke run `{name}` not selected by the test filter");
+                std::process::exit(0);
+            }
         }
         let smoke_asked = std::env::var("POMS_BENCH_SMOKE").is_ok_and(|v| v != "0");
         if std::env::args().any(|a| a == "--bench") && !smoke_asked {
