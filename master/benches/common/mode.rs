@@ -40,7 +40,7 @@ impl Mode {
             }
         }
         let smoke_asked = std::env::var("POMS_BENCH_SMOKE").is_ok_and(|v| v != "0");
-        if std::env::args().any(|a| a == "--bench") && !smoke_asked {
+        if started_by_cargo_bench() && !smoke_asked {
             Mode::Bench
         } else {
             eprintln!(
@@ -75,7 +75,12 @@ fn args() -> Vec<String> {
 /// Started by `cargo test`: cargo sets `CARGO_MANIFEST_DIR` for what it runs, and
 /// `cargo bench` passes `--bench`. By hand, neither.
 fn under_cargo_test() -> bool {
-    std::env::var_os("CARGO_MANIFEST_DIR").is_some() && !std::env::args().any(|a| a == "--bench")
+    std::env::var_os("CARGO_MANIFEST_DIR").is_some() && !started_by_cargo_bench()
+}
+
+/// `cargo bench` passes `--bench` to what it runs.
+fn started_by_cargo_bench() -> bool {
+    args().iter().any(|a| a == "--bench")
 }
 
 /// Whether libtest, given `args`, would run a test called `name`: no name filter or one
