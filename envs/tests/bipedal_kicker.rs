@@ -120,21 +120,8 @@ fn a_walker_that_topples_backwards_leaves_the_ball_where_it_lies() {
 
 #[test]
 fn random_policies_spread_over_every_descriptor_axis() {
-    let spread = common::spread(KIND, POLICIES, 1000);
-    assert_eq!(spread.ok, POLICIES as usize, "every random rollout ends Ok");
-    let counts = spread.counts();
-    eprintln!(
-        "{POLICIES} policies: {} cells, distinct bins per axis {counts:?}",
-        spread.cells.len()
-    );
-    for (axis, count) in KIND.spec().grid.iter().zip(&counts) {
-        assert!(*count >= MIN_BINS, "axis {} fills {count} bins", axis.name);
-    }
-    assert!(spread.cells.len() >= 20, "{} cells", spread.cells.len());
+    common::assert_random_policies_spread(KIND, 400, 3, 20);
 }
-
-const POLICIES: u64 = 400;
-const MIN_BINS: usize = 3;
 
 #[test]
 fn non_finite_or_misshapen_parameters_are_invalid_input() {

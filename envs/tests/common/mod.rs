@@ -101,3 +101,28 @@ pub fn spread(kind: EnvKind, policies: u64, first_salt: u64) -> Spread {
     }
     result
 }
+
+/// `policies` random policies all end `Ok`, reach at least `min_bins` bins on every axis and
+/// at least `min_cells` cells: the descriptor is not stuck on some axis.
+pub fn assert_random_policies_spread(
+    kind: EnvKind,
+    policies: u64,
+    min_bins: usize,
+    min_cells: usize,
+) {
+    let spread = spread(kind, policies, 1000);
+    assert_eq!(spread.ok, policies as usize, "every random rollout ends Ok");
+    let counts = spread.counts();
+    eprintln!(
+        "{policies} policies: {} cells, distinct bins per axis {counts:?}",
+        spread.cells.len()
+    );
+    for (axis, count) in kind.spec().grid.iter().zip(&counts) {
+        assert!(*count >= min_bins, "axis {} fills {count} bins", axis.name);
+    }
+    assert!(
+        spread.cells.len() >= min_cells,
+        "{} cells, fewer than {min_cells}",
+        spread.cells.len()
+    );
+}
