@@ -23,6 +23,8 @@
 //!   With [`ReportOptions::at`], a table of every algorithm's coverage at those numbers of
 //!   evaluations follows the first ([`at_budgets`]): partial runs count up to where they got.
 //!   Then the latent methods' mixing ratio, loop by loop ([`mixing`]).
+//!   Then each run's final-archive magnitudes, mean and largest |θᵢ| and median ‖θ‖₂
+//!   ([`parameters`]).
 //! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
 //!   training rows, with the Theil–Sen line that `report.md` quotes ([`refit_cost`]).
 //! - `timing.csv`: those times, one line per refit and one per run, in the format a run
@@ -33,6 +35,7 @@
 pub mod at_budgets;
 pub mod mann_whitney;
 pub mod mixing;
+pub mod parameters;
 pub mod plots;
 pub mod refit_cost;
 pub mod runs;
@@ -220,6 +223,7 @@ pub fn build_report(
         mixing::write_table(&mut markdown, &algos);
         let timings = read_timings(&algos, &mut summary)?;
         write_timing_table(&mut markdown, &timings);
+        parameters::write_table(&mut markdown, &algos, &mut summary.notes);
         for (run, timing) in &timings {
             timing::write_timing_lines(&mut timing_csv, run_key(run), timing);
         }

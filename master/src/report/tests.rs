@@ -387,3 +387,45 @@ fn runs_of_two_settings_or_one_seed_twice_are_not_pooled() {
     let summary = report(dir.path()).expect("pooled");
     assert_eq!(summary.runs, 2);
 }
+
+#[test]
+fn the_parameter_table_reads_each_archive_and_notes_one_of_another_width() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let runs = dir.path().join("runs");
+    synthetic_run(&runs, "mape-iso", 1, 0.30, false);
+    synthetic_run(&runs, "mape-iso", 2, 0.31, false);
+    let width = EnvKind::Striker2d.spec().param_count();
+    // Seed 1: two policies, every parameter 0.5 in the one and -2 in the other.
+    let params: Vec<u8> = std::iter::repeat_n(0.5f32, width)
+        .chain(std::iter::repeat_n(-2.0f32, width))
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    std::fs::write(
+        runs.join("striker2d-mape-iso-seed1/archive_params.f32"),
+        params,
+    )
+    .expect("params");
+    // Seed 2: half a policy.
+    std::fs::write(
+        runs.join("striker2d-mape-iso-seed2/archive_params.f32"),
+        vec![0u8; 2 * width],
+    )
+    .expect("params");
+    let out = dir.path().join("report");
+    let summary = build_report(&[runs], &out, &ReportOptions::default()).expect("report");
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    let median_norm = 1.25 * (width as f64).sqrt();
+    let row = format!("| mape-iso | 1 | 2 | 1.250 | 2.0 | {median_norm:.1} |");
+    assert!(md.contains(&row), "no `{row}` in\n{md}");
+    let table = &md[md.find("Final archives' parameters").expect("the table")..];
+    assert!(!table.contains("| mape-iso | 2 | "), "{md}");
+    assert!(
+        summary
+            .notes
+            .iter()
+            .any(|n| n.contains("seed2/archive_params.f32")
+                && n.contains("left out of the parameter table")),
+        "{:?}",
+        summary.notes
+    );
+}
