@@ -18,6 +18,11 @@
 //! autoencoder run, each refit's logged weights re-score the archive it was trained on (the
 //! elites' logged parameters as they stood at the loop's start) with the operators' own
 //! scoring, against the mean error, the paper's ε_recn.
+//!
+//! Last, for any run, how large the children the archive took in are against their
+//! parents (‖θ‖₂, from the logged parameters of both): an archive that drifts to large
+//! policies, as PoMS-no-jacobian's does, shows whether its decoded children outgrow their
+//! parents, which the next refit then learns.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -127,6 +132,9 @@ pub struct LoopLineage {
     /// The archive of the refit that opened the loop, re-scored under its model (an
     /// autoencoder run whose log holds the weights and the policies).
     pub at_refit: Option<RefitErrors>,
+    /// Mutated children the archive took in whose parent's parameters the log holds,
+    /// latent ones then parameter-space ones: each one's `(‖child‖₂, ‖child‖₂ / ‖parent‖₂)`.
+    pub inserted_sizes: [Vec<(f64, f64)>; 2],
 }
 
 /// A refit's training archive under the refit's model.
@@ -237,10 +245,15 @@ struct Tally {
     loops: BTreeMap<u64, LoopLineage>,
     iteration_open: bool,
     unplaced_parents: u64,
-    /// Set for a run with an autoencoder: then parameters are kept for re-scoring.
+    /// Set for a run with an autoencoder: then refits are re-scored.
     shape: Option<Shape>,
+    /// The policies' width, from `/spec`: then the elites' parameters are kept.
+    param_count: Option<usize>,
     /// This iteration's logged policies by evaluation id.
     policies: HashMap<u64, Vec<f32>>,
+    /// This iteration's mutated children by evaluation id: their loop, parent cell and
+    /// side (0 latent, 1 parameter space), for sizing them against their parents.
+    children: HashMap<u64, (u64, u64, usize)>,
     /// The elites' parameters by cell (when logged).
     params: HashMap<u64, Vec<f32>>,
     /// The loop of the latest evaluation.
@@ -255,6 +268,7 @@ struct Tally {
 
 impl Tally {
     fn spec(&mut self, record: &v1::ExperimentSpecRecord) {
+        self.param_count = Some(record.param_count as usize);
         let Ok(spec) = ExperimentSpec::from_toml(&record.spec_toml) else {
             return;
         };
@@ -272,10 +286,19 @@ impl Tally {
     }
 
     fn policy(&mut self, record: v1::PolicyRecord) {
-        let Some(shape) = self.shape else { return };
+        let Some(param_count) = self.param_count else {
+            return;
+        };
         if record.inserted
-            && let Ok(params) = unpack_f32(&record.params, shape.params)
+            && let Ok(params) = unpack_f32(&record.params, param_count)
         {
+            if let Some(&(loop_index, parent, side)) = self.children.get(&record.evaluation_id)
+                && let Some(parent_params) = self.params.get(&parent)
+            {
+                let size = norm(&params);
+                let ratio = size / norm(parent_params);
+                loop_entry(&mut self.loops, loop_index).inserted_sizes[side].push((size, ratio));
+            }
             self.policies.insert(record.evaluation_id, params);
         }
     }
@@ -307,6 +330,10 @@ impl Tally {
             }
             let side = usize::from(in_parameter_space);
             tally.children[side] += 1;
+            if self.param_count.is_some() {
+                self.children
+                    .insert(record.evaluation_id, (loop_index, parent, side));
+            }
             if record.outcome() == v1::InsertionOutcome::NewCell {
                 tally.new_cells[side] += 1;
             }
@@ -335,6 +362,7 @@ impl Tally {
             };
         }
         self.policies.clear();
+        self.children.clear();
         self.iteration_open = false;
         self.in_first_iteration = false;
     }
@@ -450,6 +478,26 @@ pub fn lineage(path: &Path) -> Result<Lineage, LogError> {
     })
 }
 
+/// ‖θ‖₂, summed in f64.
+fn norm(params: &[f32]) -> f64 {
+    params
+        .iter()
+        .map(|&v| f64::from(v) * f64::from(v))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The median of `values` (`None` when empty; the mean of the middle two for an even count).
+fn median(mut values: Vec<f64>) -> Option<f64> {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(values[n / 2]),
+        _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
+    }
+}
+
 fn share(value: Option<f64>) -> String {
     value.map_or_else(|| "–".to_owned(), |v| format!("{v:.3}"))
 }
@@ -536,6 +584,7 @@ impl fmt::Display for Lineage {
             )?;
         }
         self.write_refits(f)?;
+        self.write_sizes(f)?;
         self.write_damage(f)
     }
 }
@@ -604,6 +653,44 @@ impl Lineage {
                 )
             });
             writeln!(f, " {checked} |")?;
+        }
+        Ok(())
+    }
+
+    fn write_sizes(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self
+            .loops
+            .iter()
+            .all(|l| l.inserted_sizes.iter().all(Vec::is_empty))
+        {
+            return Ok(());
+        }
+        writeln!(
+            f,
+            "\nThe children the archive took in, latent ones and parameter-space ones: how \
+             many, their median ‖θ‖₂ and the median over them of ‖θ‖₂ / ‖parent's θ‖₂ (above \
+             1: they outgrow the elites they were made from).\n"
+        )?;
+        writeln!(
+            f,
+            "| loop | latent: inserted · median ‖θ‖₂ · median ratio to parent | \
+             parameter space: inserted · median ‖θ‖₂ · median ratio to parent |"
+        )?;
+        writeln!(f, "|---:|---:|---:|")?;
+        for lineage in &self.loops {
+            write!(f, "| {} |", lineage.loop_index)?;
+            for sizes in &lineage.inserted_sizes {
+                let norms = median(sizes.iter().map(|s| s.0).collect());
+                let ratios = median(sizes.iter().map(|s| s.1).collect());
+                let text = match (norms, ratios) {
+                    (Some(norm), Some(ratio)) => {
+                        format!("{} · {norm:.1} · {ratio:.3}", grouped(sizes.len() as u64))
+                    }
+                    _ => "–".to_owned(),
+                };
+                write!(f, " {text} |")?;
+            }
+            writeln!(f)?;
         }
         Ok(())
     }
@@ -722,8 +809,8 @@ mod tests {
         assert!(lineage.damage.is_none());
 
         // Every iteration's share is the one the driver logged, in order.
-        let logged: Vec<f64> = super::super::read_log_file(&log)
-            .expect("read")
+        let contents = super::super::read_log_file(&log).expect("read");
+        let logged: Vec<f64> = contents
             .iterations
             .iter()
             .filter_map(|m| m.parameter_space_share)
@@ -758,6 +845,69 @@ mod tests {
             assert!(elites > 0);
         }
         assert!(lineage.to_string().contains("| 50 of 50 |"));
+        // Every mutated child the archive took in is sized against its parent, on its side.
+        for side in [v1::Origin::LatentSpace, v1::Origin::ParameterSpace] {
+            let inserted = contents
+                .evaluations
+                .iter()
+                .filter(|e| {
+                    e.parent_cell.is_some()
+                        && e.origin() == side
+                        && matches!(e.outcome(), NewCell | Replaced)
+                })
+                .count();
+            let index = usize::from(side == v1::Origin::ParameterSpace);
+            let sized: usize = lineage
+                .loops
+                .iter()
+                .map(|l| l.inserted_sizes[index].len())
+                .sum();
+            assert_eq!(sized, inserted, "{side:?}");
+        }
+        assert!(lineage.to_string().contains("median ratio to parent"));
+    }
+
+    #[test]
+    fn inserted_children_are_sized_against_the_parent_they_were_made_from() {
+        let mut tally = Tally {
+            param_count: Some(2),
+            ..Tally::default()
+        };
+        let policy = |id: u64, cell: u64, params: [f32; 2]| v1::PolicyRecord {
+            evaluation_id: id,
+            cell: Some(cell),
+            inserted: true,
+            params: {
+                let mut bytes = Vec::new();
+                poms_proto::pack_f32(&params, &mut bytes);
+                bytes
+            },
+        };
+        let with_id = |id: u64, record: v1::EvaluationRecord| v1::EvaluationRecord {
+            evaluation_id: id,
+            ..record
+        };
+        // Loop 0: an elite of norm 5 in cell 0.
+        tally.evaluation(&with_id(0, record(0, None, Fresh, 0, NewCell)));
+        tally.policy(policy(0, 0, [3.0, 4.0]));
+        tally.iteration_end();
+        // Loop 1: a latent child of it twice its size takes cell 1, a parameter-space child
+        // half its size replaces it; one kept child is not sized.
+        tally.evaluation(&with_id(1, record(1, Some(0), LatentSpace, 1, NewCell)));
+        tally.policy(policy(1, 1, [6.0, 8.0]));
+        tally.evaluation(&with_id(2, record(1, Some(0), ParameterSpace, 0, Replaced)));
+        tally.policy(policy(2, 0, [1.5, 2.0]));
+        tally.evaluation(&with_id(3, record(1, Some(0), LatentSpace, 0, Kept)));
+        tally.iteration_end();
+        // Iteration 2: a child of cell 0 is sized against the replacement (norm 2.5).
+        tally.evaluation(&with_id(4, record(1, Some(0), LatentSpace, 2, NewCell)));
+        tally.policy(policy(4, 2, [0.0, 5.0]));
+        tally.iteration_end();
+        let sizes = &tally.loops[&1].inserted_sizes;
+        assert_eq!(sizes[0], vec![(10.0, 2.0), (5.0, 2.0)]);
+        assert_eq!(sizes[1], vec![(2.5, 0.5)]);
+        assert_eq!(median(vec![3.0, 1.0, 2.0, 10.0]), Some(2.5));
+        assert_eq!(median(Vec::new()), None);
     }
 
     #[test]
