@@ -1,5 +1,6 @@
 //! `poms-master lineage`: where a run's parameter-space children come from, loop by loop,
-//! and how each refit scores the archive it trained on.
+//! how each refit scores the archive it trained on, and how large the children the archive
+//! took in are against their parents.
 
 use std::path::PathBuf;
 

@@ -58,8 +58,9 @@ enum Command {
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
     /// Tally, loop by loop, how the parents of a run's parameter-space children were made,
-    /// and re-score each refit's archive under its weights (from its log.mcap): why a
-    /// latent method's mixing ratio moves.
+    /// re-score each refit's archive under its weights, and size the inserted children
+    /// against their parents (from its log.mcap): why a latent method's mixing ratio
+    /// moves, and whether its archive drifts to larger policies.
     Lineage(lineage::LineageArgs),
     /// Draw one rollout (an archived elite or a parameter file) as a PNG of body paths.
     Render(render::RenderArgs),
