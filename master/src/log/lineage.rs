@@ -34,6 +34,7 @@ use super::{LogError, LogMessage, stream_log_file};
 use crate::config::{Algo, ExperimentSpec, Mixing, MixingErrors};
 use crate::manifold::autoencoder::Autoencoder;
 use crate::operators::learned::{mean, score_rows};
+use crate::report::stats::quantile;
 
 /// How a parent's elite was made, and whether in the child's loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -487,17 +488,6 @@ fn norm(params: &[f32]) -> f64 {
         .sqrt()
 }
 
-/// The median of `values` (`None` when empty; the mean of the middle two for an even count).
-fn median(mut values: Vec<f64>) -> Option<f64> {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(values[n / 2]),
-        _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
-    }
-}
-
 fn share(value: Option<f64>) -> String {
     value.map_or_else(|| "–".to_owned(), |v| format!("{v:.3}"))
 }
@@ -680,6 +670,7 @@ impl Lineage {
         for lineage in &self.loops {
             write!(f, "| {} |", lineage.loop_index)?;
             for sizes in &lineage.inserted_sizes {
+                let median = |values: Vec<f64>| quantile(&values, 0.5);
                 let norms = median(sizes.iter().map(|s| s.0).collect());
                 let ratios = median(sizes.iter().map(|s| s.1).collect());
                 let text = match (norms, ratios) {
@@ -906,8 +897,16 @@ mod tests {
         let sizes = &tally.loops[&1].inserted_sizes;
         assert_eq!(sizes[0], vec![(10.0, 2.0), (5.0, 2.0)]);
         assert_eq!(sizes[1], vec![(2.5, 0.5)]);
-        assert_eq!(median(vec![3.0, 1.0, 2.0, 10.0]), Some(2.5));
-        assert_eq!(median(Vec::new()), None);
+        let table = Lineage {
+            loops: tally.loops.into_values().collect(),
+            ..Lineage::default()
+        }
+        .to_string();
+        // Latent: ratios 2 and 2, norms 10 and 5 (median 7.5).
+        assert!(
+            table.contains("| 1 | 2 · 7.5 · 2.000 | 1 · 2.5 · 0.500 |"),
+            "{table}"
+        );
     }
 
     #[test]
