@@ -34,7 +34,7 @@ use super::{LogError, LogMessage, stream_log_file};
 use crate::config::{Algo, ExperimentSpec, Mixing, MixingErrors};
 use crate::manifold::autoencoder::Autoencoder;
 use crate::operators::learned::{mean, score_rows};
-use crate::report::stats::quantile;
+use crate::report::stats::{l2_norm, quantile};
 
 /// How a parent's elite was made, and whether in the child's loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -296,8 +296,8 @@ impl Tally {
             if let Some(&(loop_index, parent, side)) = self.children.get(&record.evaluation_id)
                 && let Some(parent_params) = self.params.get(&parent)
             {
-                let size = norm(&params);
-                let ratio = size / norm(parent_params);
+                let size = l2_norm(&params);
+                let ratio = size / l2_norm(parent_params);
                 loop_entry(&mut self.loops, loop_index).inserted_sizes[side].push((size, ratio));
             }
             self.policies.insert(record.evaluation_id, params);
@@ -477,15 +477,6 @@ pub fn lineage(path: &Path) -> Result<Lineage, LogError> {
         refits_not_rescored: tally.refits_not_rescored,
         damage: end.damage,
     })
-}
-
-/// ‖θ‖₂, summed in f64.
-fn norm(params: &[f32]) -> f64 {
-    params
-        .iter()
-        .map(|&v| f64::from(v) * f64::from(v))
-        .sum::<f64>()
-        .sqrt()
 }
 
 fn share(value: Option<f64>) -> String {

@@ -17,6 +17,15 @@ pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     Some(sorted[below] + (sorted[above] - sorted[below]) * fraction)
 }
 
+/// ‖θ‖₂ of a policy's parameters, summed in f64.
+pub fn l2_norm(params: &[f32]) -> f64 {
+    params
+        .iter()
+        .map(|&v| f64::from(v) * f64::from(v))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// `values`, one per run that has one, of `of` runs, as a table cell: the median with
 /// `decimals` digits and, from two values on, the range in brackets, with how many runs
 /// when not all had a value; `—` for none.

@@ -395,7 +395,13 @@ fn the_parameter_table_reads_each_archive_and_notes_one_of_another_width() {
     synthetic_run(&runs, "mape-iso", 1, 0.30, false);
     synthetic_run(&runs, "mape-iso", 2, 0.31, false);
     let width = EnvKind::Striker2d.spec().param_count();
-    // Seed 1: two policies, every parameter 0.5 in the one and -2 in the other.
+    // Seed 1: two elites, every parameter 0.5 in the one and -2 in the other.
+    std::fs::write(
+        runs.join("striker2d-mape-iso-seed1/archive.csv"),
+        "cell,wall_class_bin,puck_x_bin,puck_y_bin,wall_class,puck_x,puck_y\n\
+         0,0,0,0,0,0.1,0.2\n1,0,0,1,0,0.1,0.2\n",
+    )
+    .expect("archive");
     let params: Vec<u8> = std::iter::repeat_n(0.5f32, width)
         .chain(std::iter::repeat_n(-2.0f32, width))
         .flat_map(f32::to_le_bytes)
