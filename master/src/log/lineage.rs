@@ -134,8 +134,36 @@ pub struct LoopLineage {
     /// autoencoder run whose log holds the weights and the policies).
     pub at_refit: Option<RefitErrors>,
     /// Mutated children the archive took in whose parent's parameters the log holds,
-    /// latent ones then parameter-space ones: each one's `(‖child‖₂, ‖child‖₂ / ‖parent‖₂)`.
-    pub inserted_sizes: [Vec<(f64, f64)>; 2],
+    /// latent ones then parameter-space ones.
+    pub inserted_sizes: [Vec<ChildSize>; 2],
+}
+
+/// How large an inserted child is, against the parent it was made from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChildSize {
+    /// ‖child‖₂.
+    pub norm: f64,
+    /// ‖child‖₂ / ‖parent‖₂: above 1, children outgrow their parents.
+    pub ratio: f64,
+    /// ‖child − parent‖₂: the length of the step the operator took.
+    pub step: f64,
+}
+
+impl ChildSize {
+    fn of(child: &[f32], parent: &[f32]) -> Self {
+        let norm = l2_norm(child);
+        let step = child
+            .iter()
+            .zip(parent)
+            .map(|(&c, &p)| (f64::from(c) - f64::from(p)).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        ChildSize {
+            norm,
+            ratio: norm / l2_norm(parent),
+            step,
+        }
+    }
 }
 
 /// A refit's training archive under the refit's model.
@@ -296,9 +324,8 @@ impl Tally {
             if let Some(&(loop_index, parent, side)) = self.children.get(&record.evaluation_id)
                 && let Some(parent_params) = self.params.get(&parent)
             {
-                let size = l2_norm(&params);
-                let ratio = size / l2_norm(parent_params);
-                loop_entry(&mut self.loops, loop_index).inserted_sizes[side].push((size, ratio));
+                let size = ChildSize::of(&params, parent_params);
+                loop_entry(&mut self.loops, loop_index).inserted_sizes[side].push(size);
             }
             self.policies.insert(record.evaluation_id, params);
         }
@@ -649,25 +676,28 @@ impl Lineage {
         writeln!(
             f,
             "\nThe children the archive took in, latent ones and parameter-space ones: how \
-             many, their median ‖θ‖₂ and the median over them of ‖θ‖₂ / ‖parent's θ‖₂ (above \
-             1: they outgrow the elites they were made from).\n"
+             many, their median ‖θ‖₂, the median over them of ‖θ‖₂ / ‖parent's θ‖₂ (above \
+             1: they outgrow the elites they were made from) and their median step \
+             ‖θ − parent's θ‖₂ (how far the operator moved them).\n"
         )?;
         writeln!(
             f,
-            "| loop | latent: inserted · median ‖θ‖₂ · median ratio to parent | \
-             parameter space: inserted · median ‖θ‖₂ · median ratio to parent |"
+            "| loop | latent: inserted · median ‖θ‖₂ · median ratio to parent · median step | \
+             parameter space: inserted · median ‖θ‖₂ · median ratio to parent · median step |"
         )?;
         writeln!(f, "|---:|---:|---:|")?;
         for lineage in &self.loops {
             write!(f, "| {} |", lineage.loop_index)?;
             for sizes in &lineage.inserted_sizes {
                 let median = |values: Vec<f64>| quantile(&values, 0.5);
-                let norms = median(sizes.iter().map(|s| s.0).collect());
-                let ratios = median(sizes.iter().map(|s| s.1).collect());
-                let text = match (norms, ratios) {
-                    (Some(norm), Some(ratio)) => {
-                        format!("{} · {norm:.1} · {ratio:.3}", grouped(sizes.len() as u64))
-                    }
+                let norms = median(sizes.iter().map(|s| s.norm).collect());
+                let ratios = median(sizes.iter().map(|s| s.ratio).collect());
+                let steps = median(sizes.iter().map(|s| s.step).collect());
+                let text = match (norms, ratios, steps) {
+                    (Some(norm), Some(ratio), Some(step)) => format!(
+                        "{} · {norm:.1} · {ratio:.3} · {step:.3}",
+                        grouped(sizes.len() as u64)
+                    ),
                     _ => "–".to_owned(),
                 };
                 write!(f, " {text} |")?;
@@ -886,16 +916,25 @@ mod tests {
         tally.policy(policy(4, 2, [0.0, 5.0]));
         tally.iteration_end();
         let sizes = &tally.loops[&1].inserted_sizes;
-        assert_eq!(sizes[0], vec![(10.0, 2.0), (5.0, 2.0)]);
-        assert_eq!(sizes[1], vec![(2.5, 0.5)]);
+        let size = |s: &ChildSize| (s.norm, s.ratio, s.step);
+        let step_from_replacement = (1.5f64 * 1.5 + 3.0 * 3.0).sqrt();
+        assert_eq!(
+            sizes[0].iter().map(size).collect::<Vec<_>>(),
+            vec![(10.0, 2.0, 5.0), (5.0, 2.0, step_from_replacement)]
+        );
+        assert_eq!(
+            sizes[1].iter().map(size).collect::<Vec<_>>(),
+            vec![(2.5, 0.5, 2.5)]
+        );
         let table = Lineage {
             loops: tally.loops.into_values().collect(),
             ..Lineage::default()
         }
         .to_string();
-        // Latent: ratios 2 and 2, norms 10 and 5 (median 7.5).
+        // Latent: ratios 2 and 2, norms 10 and 5 (median 7.5), steps 5 and √11.25 (median
+        // 4.177).
         assert!(
-            table.contains("| 1 | 2 · 7.5 · 2.000 | 1 · 2.5 · 0.500 |"),
+            table.contains("| 1 | 2 · 7.5 · 2.000 · 4.177 | 1 · 2.5 · 0.500 · 2.500 |"),
             "{table}"
         );
     }
