@@ -117,6 +117,9 @@ impl FromStr for Algo {
     }
 }
 
+/// MAPE-Iso's mutation width in the paper (Appendix B), a standard deviation.
+pub const PAPER_SIGMA: f64 = 0.1;
+
 /// Everything that determines an experiment's result.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -139,7 +142,7 @@ pub struct ExperimentSpec {
     /// Evaluations per iteration (paper: 200).
     pub batch_size: u64,
     /// Standard deviation of the isotropic parameter-space mutation θ + N(0, σ² I)
-    /// (paper, MAPE-Iso: 0.1).
+    /// (paper, MAPE-Iso: [`PAPER_SIGMA`]).
     pub sigma: f64,
     /// Manifold hyperparameters (poms, poms-no-jacobian, poms-pca, dde); absent in older
     /// specs, which then get the defaults.
@@ -377,7 +380,7 @@ impl ExperimentSpec {
             initial_population: 2000,
             iterations_per_loop: 100,
             batch_size: 200,
-            sigma: 0.1,
+            sigma: PAPER_SIGMA,
             manifold: ManifoldConfig::default(),
         }
     }

@@ -581,6 +581,46 @@ static TABLE: &[Entry] = &[
             copy_kept_runs(dir, "kicker");
         })]),
     },
+    Entry {
+        doc: "poms-master sweep --env bipedal-kicker --algos mape-iso --sigma S --seeds 1..5 --evals 20000 --iterations-per-loop 20 --threads 1 --out results/kicker-sigma/S",
+        // One seed, two short loops, S = 0.01: the width reaches the spec.
+        how: How::Run(&[wait(
+            &[
+                ("--sigma S", "--sigma 0.01"),
+                (
+                    "--seeds 1..5 --evals 20000 --iterations-per-loop 20",
+                    concat!("--seeds 1..1 ", small!("150")),
+                ),
+                ("results/kicker-sigma/S", "results/kicker-sigma/0.01"),
+            ],
+            &[
+                Stdout("sweep done: 1 run in results/kicker-sigma/0.01"),
+                FileHas(
+                    "results/kicker-sigma/0.01/bipedal-kicker-mape-iso-seed1/spec.toml",
+                    "sigma = 0.01",
+                ),
+            ],
+        )]),
+    },
+    Entry {
+        // The repository's kept run data, copied into the test's folder, is reported there.
+        doc: "poms-master report docs/results/runs/kicker-sigma docs/results/runs/kicker/bipedal-kicker-mape-iso-seed* docs/results/runs/kicker/bipedal-kicker-poms-seed* docs/results/runs/kicker/bipedal-kicker-poms-pca-seed* docs/results/runs/kicker/bipedal-kicker-dde-seed* --out docs/results/kicker-sigma --at 6000,10000,14000",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout("written to docs/results/kicker-sigma"),
+                FileHas(
+                    "docs/results/kicker-sigma/report.md",
+                    "| mape-iso [σ 0.01] | 5 | 20000 | 19.33 |",
+                ),
+                Png("docs/results/kicker-sigma/coverage-bipedal-kicker.png"),
+            ],
+        )
+        .prepare(|dir| {
+            copy_kept_runs(dir, "kicker-sigma");
+            copy_kept_runs(dir, "kicker");
+        })]),
+    },
     // ---- README.md, docs/deployment.md: the token -------------------------------------
     Entry {
         doc: "cp deploy/poms.env.example deploy/poms.env",
@@ -1372,17 +1412,22 @@ fn copy_env_example(dir: &Path) {
 /// each run) into the test's folder, so a report command from the docs runs on the kept
 /// data without writing into the repository.
 fn copy_kept_runs(dir: &Path, set: &str) {
-    let from = workspace_root().join("docs/results/runs").join(set);
-    let to = dir.join("docs/results/runs").join(set);
-    let runs = std::fs::read_dir(&from).expect("the kept runs' folder");
-    for run in runs {
-        let run = run.expect("a run folder").path();
-        let into = to.join(run.file_name().expect("a folder name"));
-        std::fs::create_dir_all(&into).expect("the run's folder in the test folder");
-        for file in std::fs::read_dir(&run).expect("the run's files") {
-            let file = file.expect("a run file").path();
-            std::fs::copy(&file, into.join(file.file_name().expect("a file name")))
-                .expect("copy a kept run file");
+    copy_tree(
+        &workspace_root().join("docs/results/runs").join(set),
+        &dir.join("docs/results/runs").join(set),
+    );
+}
+
+/// Copies a folder and everything under it (a set's runs, or its variants' folders of runs).
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("a folder in the test folder");
+    for entry in std::fs::read_dir(from).expect("a kept folder") {
+        let path = entry.expect("a kept entry").path();
+        let into = to.join(path.file_name().expect("a name"));
+        if path.is_dir() {
+            copy_tree(&path, &into);
+        } else {
+            std::fs::copy(&path, &into).expect("copy a kept run file");
         }
     }
 }

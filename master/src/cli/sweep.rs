@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::Args;
 use poms_envs::EnvKind;
-use poms_master::config::{Algo, ExperimentSpec};
+use poms_master::config::{Algo, ExperimentSpec, PAPER_SIGMA};
 use poms_master::cost::{default_memory_budget, parse_bytes};
 use poms_master::report::runs::{Completeness, completeness};
 
@@ -75,7 +75,7 @@ pub struct SweepArgs {
     #[arg(long, default_value_t = 200)]
     batch_size: u64,
     /// Standard deviation of parameter-space mutation (mape-iso).
-    #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = PAPER_SIGMA, allow_negative_numbers = true)]
     sigma: f64,
     // The manifold methods' flags, as for `run`: they go into the specs of the grid's
     // manifold methods (poms, poms-no-jacobian, poms-pca, dde) only, so the other

@@ -165,9 +165,15 @@ fn learns(algo: &str) -> bool {
         .is_ok_and(crate::config::Algo::uses_manifold)
 }
 
-/// `algo` with its manifold variant, if it has one (see [`VARIANT_FIELDS`] and
-/// [`NUMERIC_VARIANT_FIELDS`]).
+/// `algo` with its variant, if it has one: a manifold method's (see [`VARIANT_FIELDS`]
+/// and [`NUMERIC_VARIANT_FIELDS`]), or MAPE-Iso's σ when it is not the paper's.
 fn variant_label(table: &toml::Table, algo: &str) -> String {
+    if algo == "mape-iso" {
+        return match table.get("sigma").and_then(toml::Value::as_float) {
+            Some(sigma) if sigma != crate::config::PAPER_SIGMA => format!("{algo} [σ {sigma}]"),
+            _ => algo.to_owned(),
+        };
+    }
     let manifold = table.get("manifold").and_then(toml::Value::as_table);
     let (true, Some(manifold)) = (learns(algo), manifold) else {
         return algo.to_owned();

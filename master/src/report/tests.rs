@@ -329,6 +329,13 @@ fn a_manifold_variant_is_reported_apart_from_the_default() {
     );
     // Algorithms that learn nothing ignore the manifold table.
     assert_eq!(label(&write("iso", &iso)), "mape-iso");
+    // MAPE-Iso's own width is named when it is not the paper's; other algorithms ignore it.
+    let mut narrow = iso.clone();
+    narrow.sigma = 0.01;
+    assert_eq!(label(&write("narrow", &narrow)), "mape-iso [σ 0.01]");
+    let mut uniform = ExperimentSpec::paper(EnvKind::Striker2d, Algo::PsUniform, 4000, 1);
+    uniform.sigma = 0.01;
+    assert_eq!(label(&write("uniform", &uniform)), "ps-uniform");
     // Numbers given in the manifold table are named too; a default one is not.
     let mut sized = plain.clone();
     sized.manifold.sigma_theta = Some(0.05);
