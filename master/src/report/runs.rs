@@ -169,7 +169,11 @@ fn learns(algo: &str) -> bool {
 /// and [`NUMERIC_VARIANT_FIELDS`]), or MAPE-Iso's σ when it is not the paper's.
 fn variant_label(table: &toml::Table, algo: &str) -> String {
     if algo == "mape-iso" {
-        return match table.get("sigma").and_then(toml::Value::as_float) {
+        let sigma = table.get("sigma");
+        let sigma = sigma
+            .and_then(toml::Value::as_float)
+            .or_else(|| sigma?.as_integer().map(|v| v as f64));
+        return match sigma {
             Some(sigma) if sigma != crate::config::PAPER_SIGMA => format!("{algo} [σ {sigma}]"),
             _ => algo.to_owned(),
         };

@@ -333,6 +333,17 @@ fn a_manifold_variant_is_reported_apart_from_the_default() {
     let mut narrow = iso.clone();
     narrow.sigma = 0.01;
     assert_eq!(label(&write("narrow", &narrow)), "mape-iso [σ 0.01]");
+    let mut whole = iso.clone();
+    whole.sigma = 1.0;
+    let dir = write("whole", &whole);
+    let text = std::fs::read_to_string(dir.join("spec.toml")).expect("spec");
+    assert!(text.contains("sigma = 1.0\n"), "{text}");
+    std::fs::write(
+        dir.join("spec.toml"),
+        text.replace("sigma = 1.0", "sigma = 1"),
+    )
+    .expect("spec");
+    assert_eq!(label(&dir), "mape-iso [σ 1]");
     let mut uniform = ExperimentSpec::paper(EnvKind::Striker2d, Algo::PsUniform, 4000, 1);
     uniform.sigma = 0.01;
     assert_eq!(label(&write("uniform", &uniform)), "ps-uniform");
