@@ -33,7 +33,7 @@ use poms_proto::{unpack_f32, v1};
 use super::{LogError, LogMessage, stream_log_file};
 use crate::config::{Algo, ExperimentSpec, Mixing, MixingErrors};
 use crate::manifold::autoencoder::Autoencoder;
-use crate::operators::learned::{mean, score_rows};
+use crate::operators::learned::{mean, score_rows, squared_distance};
 use crate::report::stats::{l2_norm, quantile};
 
 /// How a parent's elite was made, and whether in the child's loop.
@@ -152,16 +152,10 @@ pub struct ChildSize {
 impl ChildSize {
     fn of(child: &[f32], parent: &[f32]) -> Self {
         let norm = l2_norm(child);
-        let step = child
-            .iter()
-            .zip(parent)
-            .map(|(&c, &p)| (f64::from(c) - f64::from(p)).powi(2))
-            .sum::<f64>()
-            .sqrt();
         ChildSize {
             norm,
             ratio: norm / l2_norm(parent),
-            step,
+            step: squared_distance(child, parent).sqrt(),
         }
     }
 }

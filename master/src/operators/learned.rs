@@ -589,7 +589,8 @@ pub fn mean(values: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
-fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
+/// ‖a − b‖², summed in f64.
+pub(crate) fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
