@@ -169,11 +169,7 @@ fn learns(algo: &str) -> bool {
 /// and [`NUMERIC_VARIANT_FIELDS`]), or MAPE-Iso's σ when it is not the paper's.
 fn variant_label(table: &toml::Table, algo: &str) -> String {
     if algo == "mape-iso" {
-        let sigma = table.get("sigma");
-        let sigma = sigma
-            .and_then(toml::Value::as_float)
-            .or_else(|| sigma?.as_integer().map(|v| v as f64));
-        return match sigma {
+        return match table.get("sigma").and_then(toml_number) {
             Some(sigma) if sigma != crate::config::PAPER_SIGMA => format!("{algo} [σ {sigma}]"),
             _ => algo.to_owned(),
         };
@@ -194,9 +190,7 @@ fn variant_label(table: &toml::Table, algo: &str) -> String {
         .iter()
         .filter_map(|(field, label, plain)| {
             let value = manifold.get(*field)?;
-            let number = value
-                .as_float()
-                .or_else(|| value.as_integer().map(|v| v as f64))?;
+            let number = toml_number(value)?;
             (Some(number) != *plain).then(|| format!("{label} {value}"))
         });
     let differs: Vec<String> = choices.chain(numbers).collect();
@@ -205,6 +199,13 @@ fn variant_label(table: &toml::Table, algo: &str) -> String {
     } else {
         format!("{algo} [{}]", differs.join(", "))
     }
+}
+
+/// A TOML number as f64, whether written as a float or an integer (`sigma = 1`).
+fn toml_number(value: &toml::Value) -> Option<f64> {
+    value
+        .as_float()
+        .or_else(|| value.as_integer().map(|v| v as f64))
 }
 
 /// What must be equal in the runs a report pools as the seeds of one algorithm: every
