@@ -310,6 +310,22 @@ static TABLE: &[Entry] = &[
             ],
         )]),
     },
+    Entry {
+        doc: "cargo run --release -p poms-master -- keep results/sweep/striker2d-mape-iso-seed1 --out kept/striker2d-mape-iso-seed1",
+        how: How::Run(&[wait(
+            &[],
+            &[
+                Stdout(
+                    "kept results/sweep/striker2d-mape-iso-seed1 in kept/striker2d-mape-iso-seed1: spec.toml, coverage.csv, archive.csv, timing.csv",
+                ),
+                FileHas(
+                    "kept/striker2d-mape-iso-seed1/timing.csv",
+                    "striker2d,mape-iso,1,run,,,,",
+                ),
+                Missing("kept/striker2d-mape-iso-seed1/log.mcap"),
+            ],
+        )]),
+    },
     // ---- README.md, docs/formats.md: replay and render --------------------------------
     Entry {
         doc: "poms-master replay results/X/log.mcap [--verify-cells K] [--cell C --render]",

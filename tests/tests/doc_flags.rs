@@ -9,9 +9,9 @@ use std::process::Command;
 
 use poms_tests::{binary, docs_pages, workspace_root};
 
-const SUBCOMMANDS: [&str; 13] = [
-    "run", "serve", "submit", "watch", "status", "list", "cancel", "sweep", "report", "replay",
-    "lineage", "render", "health",
+const SUBCOMMANDS: [&str; 14] = [
+    "run", "serve", "submit", "watch", "status", "list", "cancel", "sweep", "report", "keep",
+    "replay", "lineage", "render", "health",
 ];
 
 /// One mention: the command (`poms-master SUB` or `poms-worker`) and the flags after it.

@@ -2,6 +2,7 @@
 
 mod client;
 mod health;
+mod keep;
 mod lineage;
 mod progress;
 mod render;
@@ -54,6 +55,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Coverage curves, archive heatmaps and Mann-Whitney tests from many run folders.
     Report(report::ReportArgs),
+    /// Copy a run folder's results and times (out of its log, into a timing.csv) without
+    /// the log: small enough to commit, and `report` makes the same tables from it.
+    Keep(keep::KeepArgs),
     /// Rebuild a run's coverage.csv and archive from its log.mcap alone and compare them
     /// with the run's own files; optionally re-run logged elites.
     Replay(replay::ReplayArgs),
@@ -103,6 +107,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Cancel(args) => client::cancel(args),
         Command::Sweep(args) => sweep::sweep(args),
         Command::Report(args) => report::report(args),
+        Command::Keep(args) => keep::keep(args),
         Command::Replay(args) => replay::replay(args),
         Command::Lineage(args) => lineage::lineage(args),
         Command::Render(args) => render::render(args),

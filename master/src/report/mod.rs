@@ -28,11 +28,13 @@
 //! - `refit-cost-ENV.png` / `.svg`: every timed refit's seconds per epoch against its
 //!   training rows, with the Theil–Sen line that `report.md` quotes ([`refit_cost`]).
 //! - `timing.csv`: those times, one line per refit and one per run, in the format a run
-//!   folder kept without its log can hold them ([`timing::TIMING_FILE`]).
+//!   folder kept without its log can hold them ([`timing::TIMING_FILE`]); `keep` writes one
+//!   run's ([`keep`]).
 //!
 //! Quantiles are numpy's default (linear interpolation between order statistics).
 
 pub mod at_budgets;
+pub mod keep;
 pub mod mann_whitney;
 pub mod mixing;
 pub mod parameters;
@@ -101,6 +103,14 @@ pub enum ReportError {
         /// The other.
         second: PathBuf,
         /// How they differ.
+        problem: String,
+    },
+    /// A run cannot be kept (see [`keep`]) where it was asked to be.
+    #[error("{path}: {problem}")]
+    Keep {
+        /// The run folder or the destination.
+        path: PathBuf,
+        /// Why not, and what to do.
         problem: String,
     },
     /// The requested heatmap axes are not in the env's grid.
