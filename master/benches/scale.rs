@@ -5,7 +5,8 @@
 //!   loops of 100 iterations of 200 children, a refit before each loop), from 1 to 512
 //!   slots, with the bound its synchronous schedule sets and the online bound (no
 //!   dispatcher knows a rollout's length before it runs; see `scale/bound.rs`) beside the
-//!   measured utilisation;
+//!   measured utilisation, and where its rollout phases go (`scale/phases.rs`: the
+//!   dispatcher's fan-out, the round trip to a worker's next chunk);
 //! - `sweep`: 40 experiments at once (the 8 algorithms × seeds 1–5) of 4,000 evaluations,
 //!   rollouts ×20, from 64 to 512 slots: where the master runs out of CPU;
 //! - `paper-sweep`: the same 40 at 20,000 evaluations each (one loop of the paper's 100
@@ -74,6 +75,8 @@ mod bound;
 mod measure;
 #[path = "common/mode.rs"]
 mod mode;
+#[path = "scale/phases.rs"]
+mod phases;
 #[path = "scale/plot.rs"]
 mod plot;
 #[path = "scale/run.rs"]
@@ -243,6 +246,7 @@ fn child(args: &[String]) -> Result<(), Error> {
         origin_ns: arg(5)?.parse()?,
         bin_ms: arg(6)?.parse()?,
         worker_threads: arg(7)?.parse()?,
+        phase_batch: arg(8)?.parse()?,
     })
 }
 
@@ -335,6 +339,7 @@ fn single(
     };
     settings.shape(&mut spec);
     bound::check_online_makespan()?;
+    phases::check_phases()?;
     let schedule = bound::embedded(&spec, distribution, settings.model)?;
     println!(
         "\nsingle: {} {} evaluations embedded: serial work {:.2} s ({:.2} s of it refits, {:.1} ms per other iteration; CPU {:.2} s), rollouts {:.1} slot-s",
@@ -358,6 +363,7 @@ fn single(
             settings.prefetch,
             settings.worker_threads,
             settings.max_chunk,
+            usize::try_from(spec.batch_size)?,
         )?;
         check(&point, std::slice::from_ref(&spec))?;
         let digest = point.digests.values().next().copied();
@@ -392,6 +398,16 @@ fn single(
                 "|  | | | | iterations between refits: {} (embedded {}) | | | |",
                 quantiles(measured),
                 quantiles(&schedule.iterations)
+            );
+        }
+        if let Some(p) = point.phases {
+            println!(
+                "|  | | | | rollout phases ({} batches, medians, slots' clock): first chunk in to last answer out {:.2} ms, the same chunks on ideal slots {:.2} ms; first round out in {:.2} ms; a worker's next chunk {:.2} ms after its answer | | | |",
+                p.count,
+                1e3 * p.span,
+                1e3 * p.ideal,
+                1e3 * p.first_round,
+                1e3 * p.refill
             );
         }
         csv.push(run::csv_row("single", &point, Some((b, online)), between));
@@ -558,6 +574,7 @@ fn sweep(
             settings.prefetch,
             settings.worker_threads,
             settings.max_chunk,
+            0,
         )?;
         check(&point, &specs)?;
         match &reference {

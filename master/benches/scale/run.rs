@@ -15,6 +15,7 @@ use poms_master::service::{ServeConfig, serve_with_dispatcher};
 use poms_proto::v1;
 use poms_proto::v1::experiments_client::ExperimentsClient;
 
+use super::phases::Phases;
 use super::sim::Model;
 use super::slots::process_cpu_seconds;
 
@@ -49,6 +50,8 @@ pub struct Point {
     /// Per experiment id, its iterations' times from its log (see
     /// [`super::bound::iteration_times`]).
     pub iterations: BTreeMap<String, Vec<(f64, bool)>>,
+    /// The one experiment's rollout phases, when asked for (`phase_batch`).
+    pub phases: Option<Phases>,
 }
 
 impl Point {
@@ -90,6 +93,7 @@ fn spawn_slots(
     prefetch: u32,
     worker_threads: usize,
     origin_ns: u128,
+    phase_batch: usize,
 ) -> std::io::Result<Child> {
     Command::new(std::env::current_exe()?)
         .args([
@@ -102,18 +106,24 @@ fn spawn_slots(
             &origin_ns.to_string(),
             &BIN_MS.to_string(),
             &worker_threads.to_string(),
+            &phase_batch.to_string(),
         ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
 }
 
-/// The child's two report lines, after closing its input.
-fn finish_slots(mut child: Child) -> Result<(u64, u64, f64, f64, Vec<f64>), String> {
+/// What the slots' process reports: evaluations, batches, busy slot-seconds, its CPU
+/// seconds, the busy bins and, when asked for, the phases.
+type SlotsReport = (u64, u64, f64, f64, Vec<f64>, Option<Phases>);
+
+/// The child's report lines, after closing its input.
+fn finish_slots(mut child: Child) -> Result<SlotsReport, String> {
     drop(child.stdin.take());
     let stdout = child.stdout.take().ok_or("no child stdout")?;
     let mut stats = None;
     let mut bins = Vec::new();
+    let mut phases = None;
     for line in BufReader::new(stdout).lines() {
         let line = line.map_err(|e| e.to_string())?;
         if let Some(rest) = line.strip_prefix("STATS ") {
@@ -129,13 +139,15 @@ fn finish_slots(mut child: Child) -> Result<(u64, u64, f64, f64, Vec<f64>), Stri
                 .split_whitespace()
                 .filter_map(|v| v.parse().ok())
                 .collect();
+        } else if let Some(rest) = line.strip_prefix("PHASES ") {
+            phases = Phases::parse(rest);
         }
     }
     let status = child.wait().map_err(|e| e.to_string())?;
     let (evaluations, batches, busy, cpu) = stats.ok_or(format!(
         "the slots' process ended ({status}) without its figures"
     ))?;
-    Ok((evaluations, batches, busy, cpu, bins))
+    Ok((evaluations, batches, busy, cpu, bins, phases))
 }
 
 /// FNV-1a over the run's result files (pure functions of the spec).
@@ -159,6 +171,7 @@ pub fn measure(
     prefetch: u32,
     worker_threads: usize,
     max_chunk: usize,
+    phase_batch: usize,
 ) -> Result<Point, Box<dyn std::error::Error>> {
     if worker_threads == 0 || !slots.is_multiple_of(worker_threads) {
         return Err(format!(
@@ -188,7 +201,15 @@ pub fn measure(
         },
     ));
     let origin_ns = unix_ns();
-    let child = spawn_slots(&url, slots, model, prefetch, worker_threads, origin_ns)?;
+    let child = spawn_slots(
+        &url,
+        slots,
+        model,
+        prefetch,
+        worker_threads,
+        origin_ns,
+        phase_batch,
+    )?;
     let deadline = Instant::now() + Duration::from_secs(60);
     while (dispatcher.worker_threads() as usize) < slots {
         if Instant::now() > deadline {
@@ -207,7 +228,7 @@ pub fn measure(
     let wall = started.elapsed().as_secs_f64();
     let master_cpu = process_cpu_seconds() - cpu_before;
     let counters = dispatcher.counters();
-    let (answered, batches, busy, slots_cpu, mut bins) = finish_slots(child)?;
+    let (answered, batches, busy, slots_cpu, mut bins, phases) = finish_slots(child)?;
     let _ = stop.send(());
     let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(10), server).await });
     // Bins count from the child's origin; the measurement started a little later.
@@ -245,6 +266,7 @@ pub fn measure(
         counters,
         digests,
         iterations,
+        phases,
     })
 }
 

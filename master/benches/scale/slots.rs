@@ -13,8 +13,9 @@
 //! timer's granularity does not add up across back-to-back batches.
 //!
 //! The child ends when its standard input closes, then prints one line:
-//! `STATS evaluations batches busy_seconds cpu_seconds` and one `BINS` line of busy
-//! slot-seconds per bin of `bin_ms` since the parent's origin (UNIX nanoseconds).
+//! `STATS evaluations batches busy_seconds cpu_seconds`, one `BINS` line of busy
+//! slot-seconds per bin of `bin_ms` since the parent's origin (UNIX nanoseconds) and, when
+//! asked for phases of `phase_batch` policies, a `PHASES` line (`scale/phases.rs`).
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -25,6 +26,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 
+use super::phases::{self, ChunkTimes};
 use super::sim::{self, Distribution, Model};
 use super::timer::Timer;
 
@@ -40,6 +42,8 @@ pub struct ChildArgs {
     pub bin_ms: u64,
     /// Threads of each simulated worker; `slots / worker_threads` workers.
     pub worker_threads: usize,
+    /// Policies per batch of the one experiment whose phases to report; 0: none.
+    pub phase_batch: usize,
 }
 
 #[derive(Default)]
@@ -48,6 +52,7 @@ struct Totals {
     batches: u64,
     busy: f64,
     bins: Vec<f64>,
+    chunks: Vec<ChunkTimes>,
 }
 
 impl Totals {
@@ -149,12 +154,15 @@ async fn slot(
     let (answered, mut answers) = mpsc::unbounded_channel::<v1::EvaluationResult>();
     let mut heartbeat = tokio::time::interval(Duration::from_millis(500));
     let mut credit_in_results = false;
+    // Per chunk in hand: its size, arrival and simulated work, for the phases.
+    let mut in_hand: std::collections::HashMap<u64, (usize, f64, f64)> = Default::default();
     loop {
         tokio::select! {
             message = inbound.message() => match message {
                 Ok(Some(v1::MasterMessage { kind: Some(master_message::Kind::Batch(batch)) })) => {
                     let (result, durations) = answer(&batch, &distributions, args.model)?;
                     let now = Instant::now();
+                    let work: Duration = durations.iter().sum();
                     let mut end = now;
                     {
                         let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
@@ -166,6 +174,10 @@ async fn slot(
                             totals.add(clock.seconds(start), clock.seconds(lanes[lane]), bin_seconds);
                         }
                     }
+                    in_hand.insert(
+                        batch.batch_id,
+                        (batch.count as usize, clock.seconds(now), work.as_secs_f64()),
+                    );
                     let done = timer.at(end.into_std());
                     let answered = answered.clone();
                     tokio::spawn(async move {
@@ -190,6 +202,16 @@ async fn slot(
                     let mut totals = totals.lock().unwrap_or_else(|p| p.into_inner());
                     totals.evaluations += result.evaluations.len() as u64;
                     totals.batches += 1;
+                    if let Some((count, arrived, work)) = in_hand.remove(&result.batch_id) {
+                        totals.chunks.push(ChunkTimes {
+                            id: result.batch_id,
+                            count,
+                            worker: index,
+                            arrived,
+                            answered: clock.seconds(Instant::now()),
+                            work,
+                        });
+                    }
                 }
                 // As poms-worker: the next credit inside the result when the master takes it.
                 result.credit = u32::from(credit_in_results);
@@ -303,5 +325,10 @@ pub fn child_main(args: ChildArgs) -> Result<(), Box<dyn std::error::Error>> {
     );
     let bins: Vec<String> = totals.bins.iter().map(|b| format!("{b:.4}")).collect();
     println!("BINS {}", bins.join(" "));
+    if args.phase_batch > 0
+        && let Some(found) = phases::phases(&totals.chunks, args.slots, args.phase_batch)
+    {
+        println!("{}", found.to_line());
+    }
     Ok(())
 }
