@@ -78,11 +78,9 @@ fn median(mut values: Vec<f64>) -> f64 {
 fn ideal_makespan(works: &[f64], slots: usize) -> f64 {
     let mut free = vec![0.0_f64; slots.max(1)];
     for &work in works {
-        let earliest = free
-            .iter_mut()
-            .min_by(|a, b| a.total_cmp(b))
-            .expect("at least one slot");
-        *earliest += work;
+        if let Some(earliest) = free.iter_mut().min_by(|a, b| a.total_cmp(b)) {
+            *earliest += work;
+        }
     }
     free.into_iter().fold(0.0, f64::max)
 }
