@@ -1,21 +1,24 @@
 //! `poms-master keep RUN --out DEST`: a run folder's results and times without its log,
 //! small enough to commit, from which `report` makes the same tables (see
-//! [`poms_master::report::keep`]).
+//! [`poms_master::report::keep`]); a folder of runs (a sweep's) is kept run by run at the
+//! same relative paths.
 
 use std::path::PathBuf;
 
-use anyhow::Context as _;
+use anyhow::{Context as _, bail};
 use clap::Args;
-use poms_master::report::keep::{KeepOptions, keep_run};
+use poms_master::report::keep::{KeepOptions, Kept, keep_tree};
 use poms_master::report::timing::duration;
 
 /// Flags of `keep`.
 #[derive(Debug, Args)]
 pub struct KeepArgs {
     /// The run's results folder (with its spec.toml, coverage.csv and, for its times,
-    /// log.mcap or a kept timing.csv).
+    /// log.mcap or a kept timing.csv), or a folder of runs (searched recursively, as
+    /// `report` does).
     run: PathBuf,
-    /// Where the kept copy goes (created when missing).
+    /// Where the kept copy goes (created when missing); for a folder of runs, each run at
+    /// its path relative to it.
     #[arg(long)]
     out: PathBuf,
     /// Also copy archive_params.f32 (the elites' parameters: archive size × policy size).
@@ -31,8 +34,31 @@ pub fn keep(args: KeepArgs) -> anyhow::Result<()> {
         with_params: args.with_params,
         overwrite: args.overwrite,
     };
-    let kept = keep_run(&args.run, &args.out, options)
-        .with_context(|| format!("{} not kept in {}", args.run.display(), args.out.display()))?;
+    let kept = keep_tree(&args.run, &args.out, options)
+        .with_context(|| format!("nothing kept from {}", args.run.display()))?;
+    let mut refused = 0;
+    for one in &kept {
+        match &one.outcome {
+            Ok(files) => println!(
+                "kept {} in {}: {}",
+                one.run.display(),
+                one.dest.display(),
+                describe(files)
+            ),
+            Err(error) => {
+                refused += 1;
+                eprintln!("error: {} not kept: {error}", one.run.display());
+            }
+        }
+    }
+    if refused > 0 {
+        bail!("{refused} of {} runs not kept (the others are)", kept.len());
+    }
+    Ok(())
+}
+
+/// The files written, their size and the run's times, for the summary line.
+fn describe(kept: &Kept) -> String {
     let names: Vec<String> = kept
         .files
         .iter()
@@ -51,12 +77,9 @@ pub fn keep(args: KeepArgs) -> anyhow::Result<()> {
         ),
         None => "; no times (neither a log nor a timing.csv)".into(),
     };
-    println!(
-        "kept {} in {}: {} ({:.1} KB){times}",
-        args.run.display(),
-        args.out.display(),
+    format!(
+        "{} ({:.1} KB){times}",
         names.join(", "),
         kept.bytes as f64 / 1024.0
-    );
-    Ok(())
+    )
 }

@@ -4,12 +4,14 @@
 //! and, unless asked for, the archive's parameters are left behind.
 //!
 //! The times come from the log, or from the run's own `timing.csv` when it was itself kept
-//! that way; the file written holds only this run's lines.
+//! that way; the file written holds only this run's lines. [`keep_tree`] keeps every run
+//! under a folder (a sweep's `--out`), each at the same relative path under the
+//! destination.
 
 use std::path::{Path, PathBuf};
 
 use super::ReportError;
-use super::runs::read_spec_fields;
+use super::runs::{find_run_dirs, read_spec_fields};
 use super::timing::{self, RunKey, RunTiming, TIMING_FILE, TIMING_HEADER};
 
 /// The files a kept run holds when the run has them; `spec.toml` and `coverage.csv` it
@@ -134,6 +136,55 @@ pub fn keep_run(run: &Path, dest: &Path, options: KeepOptions) -> Result<Kept, R
     }
     kept.timing = timing;
     Ok(kept)
+}
+
+/// One run of [`keep_tree`]: its folder, where it was to go and what came of it.
+#[derive(Debug)]
+pub struct TreeKeep {
+    /// The run's folder.
+    pub run: PathBuf,
+    /// Its kept copy's folder.
+    pub dest: PathBuf,
+    /// What [`keep_run`] wrote, or why it did not.
+    pub outcome: Result<Kept, ReportError>,
+}
+
+/// Keeps every run under `root` (`root` itself when it is a run) at its path relative to
+/// `root` under `dest`, each as [`keep_run`] does; one run refused (still running, say)
+/// leaves the others kept. Copies already under `dest` (a `dest` inside `root`) are not
+/// kept again. Errs only when `root` cannot be searched or holds no run.
+pub fn keep_tree(
+    root: &Path,
+    dest: &Path,
+    options: KeepOptions,
+) -> Result<Vec<TreeKeep>, ReportError> {
+    let kept_before = dest.canonicalize().ok();
+    let runs: Vec<PathBuf> = find_run_dirs(&[root.to_owned()])?
+        .into_iter()
+        .filter(|dir| match (&kept_before, dir.canonicalize()) {
+            (Some(dest), Ok(dir)) => !dir.starts_with(dest),
+            _ => true,
+        })
+        .collect();
+    if runs.is_empty() {
+        return Err(ReportError::NoRuns(root.display().to_string()));
+    }
+    Ok(runs
+        .into_iter()
+        .map(|run| {
+            // `dest.join("")` would end in a separator: the root run goes to `dest` itself.
+            let to = match run.strip_prefix(root) {
+                Ok(relative) if !relative.as_os_str().is_empty() => dest.join(relative),
+                _ => dest.to_owned(),
+            };
+            let outcome = keep_run(&run, &to, options);
+            TreeKeep {
+                run,
+                dest: to,
+                outcome,
+            }
+        })
+        .collect())
 }
 
 #[cfg(test)]
@@ -263,6 +314,66 @@ mod tests {
             .expect_err("no coverage")
             .to_string();
         assert!(no_results.contains("no coverage.csv"), "{no_results}");
+    }
+
+    #[test]
+    fn a_tree_of_runs_is_kept_at_the_same_paths_one_refusal_leaving_the_others() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sweep = dir.path().join("sweep");
+        tiny_run(&sweep.join("a"));
+        tiny_run(&sweep.join("deeper").join("b"));
+        tiny_run(&sweep.join("c"));
+        let held = crate::results::lock_dir(&sweep.join("c")).expect("locked");
+        let dest = dir.path().join("kept");
+        let kept = keep_tree(&sweep, &dest, KeepOptions::default()).expect("searched");
+        let outcomes: Vec<(PathBuf, bool)> = kept
+            .iter()
+            .map(|k| (k.dest.clone(), k.outcome.is_ok()))
+            .collect();
+        assert_eq!(
+            outcomes,
+            [
+                (dest.join("a"), true),
+                (dest.join("c"), false),
+                (dest.join("deeper").join("b"), true),
+            ]
+        );
+        assert!(dest.join("deeper/b/timing.csv").is_file());
+        assert!(!dest.join("c").exists());
+        drop(held);
+
+        // A destination inside the tree: its copies are not kept again.
+        let inside = sweep.join("kept");
+        let kept = keep_tree(&sweep, &inside, KeepOptions::default()).expect("first");
+        assert_eq!(kept.len(), 3);
+        let again = keep_tree(
+            &sweep,
+            &inside,
+            KeepOptions {
+                overwrite: true,
+                ..KeepOptions::default()
+            },
+        )
+        .expect("again");
+        assert_eq!(again.len(), 3, "{again:?}");
+        assert!(again.iter().all(|k| k.outcome.is_ok()));
+
+        // A single run is a tree of one, kept at the destination itself.
+        let one = keep_tree(
+            &sweep.join("a"),
+            &dir.path().join("one"),
+            KeepOptions::default(),
+        )
+        .expect("one run");
+        assert_eq!(one.len(), 1);
+        assert_eq!(one[0].dest, dir.path().join("one"));
+        assert!(dir.path().join("one/spec.toml").is_file());
+        let none = keep_tree(
+            &dir.path().join("one/nowhere"),
+            &dest,
+            KeepOptions::default(),
+        );
+        assert!(none.is_err());
     }
 
     #[test]
