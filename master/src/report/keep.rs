@@ -158,11 +158,15 @@ pub fn keep_tree(
     dest: &Path,
     options: KeepOptions,
 ) -> Result<Vec<TreeKeep>, ReportError> {
-    let kept_before = dest.canonicalize().ok();
+    // Earlier copies exist only where `dest` already is, strictly inside `root`.
+    let copies_inside = match (dest.canonicalize(), root.canonicalize()) {
+        (Ok(dest), Ok(root)) if dest != root && dest.starts_with(&root) => Some(dest),
+        _ => None,
+    };
     let runs: Vec<PathBuf> = find_run_dirs(&[root.to_owned()])?
         .into_iter()
-        .filter(|dir| match (&kept_before, dir.canonicalize()) {
-            (Some(dest), Ok(dir)) => !dir.starts_with(dest),
+        .filter(|dir| match (&copies_inside, dir.canonicalize()) {
+            (Some(copies), Ok(dir)) => !dir.starts_with(copies),
             _ => true,
         })
         .collect();
@@ -374,6 +378,12 @@ mod tests {
             KeepOptions::default(),
         );
         assert!(none.is_err());
+        // Kept into a folder above the tree: every run is kept, none taken for a copy.
+        let above =
+            keep_tree(&sweep.join("deeper"), dir.path(), KeepOptions::default()).expect("above");
+        assert_eq!(above.len(), 1);
+        assert!(above[0].outcome.is_ok(), "{above:?}");
+        assert!(dir.path().join("b/spec.toml").is_file());
     }
 
     #[test]
