@@ -199,6 +199,11 @@ mod tests {
     use crate::evaluator::LocalPool;
     use crate::report::{ReportOptions, build_report};
 
+    const OVERWRITE: KeepOptions = KeepOptions {
+        with_params: false,
+        overwrite: true,
+    };
+
     /// A tiny PoMS run (three refits) in `dir`, with its log.
     fn tiny_run(dir: &Path) {
         let spec = ExperimentSpec::tiny(Algo::Poms, 400, 1, 2);
@@ -283,16 +288,9 @@ mod tests {
             .to_string();
         assert!(refused.contains("already holds spec.toml"), "{refused}");
         assert!(refused.contains("--overwrite"), "{refused}");
-        let itself = keep_run(
-            &run,
-            &run,
-            KeepOptions {
-                overwrite: true,
-                ..KeepOptions::default()
-            },
-        )
-        .expect_err("the run's own folder")
-        .to_string();
+        let itself = keep_run(&run, &run, OVERWRITE)
+            .expect_err("the run's own folder")
+            .to_string();
         assert!(itself.contains("the run's own folder"), "{itself}");
 
         // Overwriting with params adds them; a run that lost its times loses the stale file.
@@ -350,15 +348,7 @@ mod tests {
         let inside = sweep.join("kept");
         let kept = keep_tree(&sweep, &inside, KeepOptions::default()).expect("first");
         assert_eq!(kept.len(), 3);
-        let again = keep_tree(
-            &sweep,
-            &inside,
-            KeepOptions {
-                overwrite: true,
-                ..KeepOptions::default()
-            },
-        )
-        .expect("again");
+        let again = keep_tree(&sweep, &inside, OVERWRITE).expect("again");
         assert_eq!(again.len(), 3, "{again:?}");
         assert!(again.iter().all(|k| k.outcome.is_ok()));
 
