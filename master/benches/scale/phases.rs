@@ -74,17 +74,6 @@ fn median(mut values: Vec<f64>) -> f64 {
     }
 }
 
-/// Makespan of `works` (in order) on `slots` ideal slots.
-fn ideal_makespan(works: &[f64], slots: usize) -> f64 {
-    let mut free = vec![0.0_f64; slots.max(1)];
-    for &work in works {
-        if let Some(earliest) = free.iter_mut().min_by(|a, b| a.total_cmp(b)) {
-            *earliest += work;
-        }
-    }
-    free.into_iter().fold(0.0, f64::max)
-}
-
 /// The phases of `chunks` on `slots` slots, batches of `batch` policies; `None` without
 /// chunks or when their counts do not add up to whole batches.
 pub fn phases(chunks: &[ChunkTimes], slots: usize, batch: usize) -> Option<Phases> {
@@ -116,7 +105,7 @@ pub fn phases(chunks: &[ChunkTimes], slots: usize, batch: usize) -> Option<Phase
         let mut in_order = group.clone();
         in_order.sort_by_key(|c| c.id);
         let works: Vec<f64> = in_order.iter().map(|c| c.work).collect();
-        ideals.push(ideal_makespan(&works, slots));
+        ideals.push(super::bound::online_makespan(&works, slots));
         let round = slots.max(1).min(group.len());
         firsts.push(group[round - 1].arrived - start);
         let mut by_worker: std::collections::BTreeMap<usize, Vec<&ChunkTimes>> = Default::default();
